@@ -1,0 +1,1 @@
+"""The single-track car: dynamics, robot model (footprint, observation) and the CarMaze env."""

@@ -1,0 +1,167 @@
+"""CarMaze: the single-track car in a maze, as a Gymnasium environment.
+
+The env is a thin stateful wrapper around the stateless dynamics and collision test that the
+planners use too, so a trajectory found by a planner replays identically in the env.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..maze import MapLike, Maze, MapError
+from ..problem import PlanningProblem
+from ..render import ROBOT, GOAL, TopDown
+from ..scenarios import TRAIN_MAP, get_scenario
+from . import dynamics
+from .robot import CAR, DISC_OFFSET, DISC_RADIUS
+
+_OPTION_KEYS = {"start_cell", "start_heading_deg", "goal_cell"}
+
+
+class CarMazeEnv(gym.Env):
+    """The car of FACTS §2 on a grid maze of 1 m cells.
+
+    Args:
+        scenario: a built-in scenario name (``"Warehouse1"``); sets map, start and goal.
+        maze_map: a CSV path, a built-in map name or a list of lists (1 = wall, 0 = free).
+        start_cell, start_heading_deg, goal_cell: the default problem; ``None`` cells are drawn
+            uniformly from the free cells at each reset (and the heading from 0-360 deg).
+        render_mode: ``None`` or ``"rgb_array"`` (top-down view).
+
+    Observation: ``{"state": [6], "goal": [2] goal in the car frame (forward, left),
+    "local_map": [20, 20] 0/1 crop in the car frame}``. Reward: +1 on reaching the goal (within
+    0.5 m), -1 on collision, 0 otherwise; both end the episode.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, scenario: str | None = None, maze_map: MapLike | None = None,
+                 start_cell=None, start_heading_deg: float | None = None, goal_cell=None,
+                 render_mode: str | None = None):
+        if scenario is not None:
+            sc = get_scenario(scenario, robot="car")
+            if maze_map is not None:
+                raise ValueError("give either scenario or maze_map, not both")
+            maze = sc.maze(CAR.cell_size)
+            start_cell = sc.start_cell if start_cell is None else start_cell
+            goal_cell = sc.goal_cell if goal_cell is None else goal_cell
+            if start_heading_deg is None:
+                start_heading_deg = sc.start_heading_deg
+            self.scenario_name = sc.name
+        else:
+            maze = Maze.load(TRAIN_MAP if maze_map is None else maze_map, cell_size=CAR.cell_size)
+            self.scenario_name = "custom"
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"unsupported render_mode {render_mode!r}; use None or 'rgb_array'")
+        self.maze = maze
+        self.render_mode = render_mode
+        self._defaults = {
+            "start_cell": None if start_cell is None else maze.check_free_cell(start_cell, "start"),
+            "goal_cell": None if goal_cell is None else maze.check_free_cell(goal_cell, "goal"),
+            "start_heading_deg": start_heading_deg,
+        }
+        n = CAR.local_map_size
+        self.observation_space = spaces.Dict({
+            "state": spaces.Box(-np.inf, np.inf, (dynamics.STATE_DIM,), np.float64),
+            "goal": spaces.Box(-np.inf, np.inf, (2,), np.float64),
+            "local_map": spaces.Box(0.0, 1.0, (n, n), np.float32),
+        })
+        self.action_space = spaces.Box(CAR.action_low.astype(np.float32),
+                                       CAR.action_high.astype(np.float32), dtype=np.float32)
+        self._state = np.zeros(dynamics.STATE_DIM)
+        self._goal = np.zeros(2)
+        self._start = np.zeros(dynamics.STATE_DIM)
+        self._done = False
+        self._drawer: TopDown | None = None
+
+    # --- Gymnasium API --------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - _OPTION_KEYS
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {sorted(_OPTION_KEYS)}")
+        cfg = {**self._defaults, **{k: v for k, v in options.items() if v is not None}}
+        free = self.maze.free_cells()
+        start = cfg["start_cell"]
+        goal = cfg["goal_cell"]
+        if start is None:
+            start = tuple(free[self.np_random.integers(len(free))])
+        if goal is None:
+            choices = [tuple(c) for c in free if tuple(c) != tuple(start)]
+            goal = choices[self.np_random.integers(len(choices))]
+        start = self.maze.check_free_cell(start, "start")
+        goal = self.maze.check_free_cell(goal, "goal")
+        heading = cfg["start_heading_deg"]
+        if heading is None:
+            heading = float(self.np_random.uniform(0.0, 360.0))
+        self._start = CAR.start_state(self.maze.cell_to_world(start), float(heading))
+        self._state = self._start.copy()
+        self._goal = self.maze.cell_to_world(goal)
+        self._start_cell, self._goal_cell, self._heading = start, goal, float(heading)
+        self._done = False
+        if CAR.in_collision(self.maze, self._state[None])[0]:
+            raise MapError(f"start cell {start} puts the car in collision")
+        return self._obs(), self._info()
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (dynamics.ACTION_DIM,):
+            raise ValueError(f"action must have shape ({dynamics.ACTION_DIM},), got {np.shape(action)}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action contains NaN or inf: {a}")
+        if self._done:
+            raise RuntimeError("step() called after the episode ended; call reset() first")
+        self._state = dynamics.propagate(self._state[None], a[None, None])[0, 1]
+        collided = bool(CAR.in_collision(self.maze, self._state[None])[0])
+        success = (not collided) and bool(np.hypot(*(self._state[:2] - self._goal)) < CAR.goal_tolerance)
+        self._done = collided or success
+        reward = 1.0 if success else (-1.0 if collided else 0.0)
+        return self._obs(), reward, self._done, False, self._info(success, collided)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._drawer is None:
+            self._drawer = TopDown(self.maze, px_per_m=40)
+        d = self._drawer
+        img = d.canvas()
+        d.disc(img, self._goal, CAR.goal_tolerance, GOAL, alpha=0.6)
+        d.box(img, self._state[:2], self._state[2], 2 * (DISC_OFFSET + DISC_RADIUS), 2 * DISC_RADIUS, ROBOT)
+        return img
+
+    # --- hooks for planners, tests and users ----------------------------------------------
+    def get_state(self) -> np.ndarray:
+        """A copy of the full simulator state (the 6-D car state)."""
+        return self._state.copy()
+
+    def set_state(self, state) -> None:
+        """Restore a state from :meth:`get_state` (or any valid 6-D car state)."""
+        s = np.asarray(state, dtype=np.float64)
+        if s.shape != (dynamics.STATE_DIM,) or not np.isfinite(s).all():
+            raise ValueError(f"state must be a finite array of shape ({dynamics.STATE_DIM},), got {s.shape}")
+        self._state = s.copy()
+        self._done = False
+
+    def planning_problem(self) -> PlanningProblem:
+        """The current episode's start and goal as a :class:`PlanningProblem`."""
+        return PlanningProblem(CAR, self.maze, self._start, self._goal, CAR.goal_tolerance,
+                               name=self.scenario_name,
+                               meta={"start_cell": self._start_cell, "goal_cell": self._goal_cell,
+                                     "start_heading_deg": self._heading})
+
+    # --- helpers --------------------------------------------------------------------------
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {
+            "state": self._state.copy(),
+            "goal": CAR.relative_goal(self._state, self._goal),
+            "local_map": CAR.local_map(self.maze, self._state[None])[0],
+        }
+
+    def _info(self, success: bool = False, collided: bool = False) -> dict[str, Any]:
+        return {"success": success, "collision": collided,
+                "distance_to_goal": float(np.hypot(*(self._state[:2] - self._goal)))}

@@ -1,0 +1,145 @@
+"""The planning problem a planner sees: a robot on a maze with a start and a goal region.
+
+A planner never touches the Gymnasium env; it gets a :class:`PlanningProblem`, the way an OMPL
+planner gets only a SpaceInformation. Envs hand one out through
+``env.unwrapped.planning_problem()``; a user can also build one by hand with
+:func:`make_problem`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from .maze import Maze
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """What a robot model provides to environments and planners. All methods are batched."""
+
+    name: str
+    state_dim: int
+    action_dim: int
+    dt: float
+    action_low: np.ndarray
+    action_high: np.ndarray
+    goal_tolerance: float
+    local_map_size: int
+
+    def propagate(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``states[B, n], actions[B, T, m] -> states[B, T+1, n]``."""
+
+    def in_collision(self, maze: Maze, states: np.ndarray) -> np.ndarray:
+        """``states[..., n] -> bool[...]``."""
+
+    def position(self, states: np.ndarray) -> np.ndarray:
+        """``states[..., n] -> xy[..., 2]``."""
+
+    def local_map(self, maze: Maze, states: np.ndarray) -> np.ndarray:
+        """``states[B, n] -> maps[B, N, N]`` (0 free, 1 wall)."""
+
+    def start_state(self, xy, heading_deg: float = 0.0) -> np.ndarray:
+        """The robot at rest at ``xy`` facing ``heading_deg``."""
+
+    def sample_states(self, rng: np.random.Generator, xy: np.ndarray) -> np.ndarray:
+        """Random full states at the given positions ``xy[B, 2]`` (for tree-search targets)."""
+
+    def clearance(self, maze: Maze, states: np.ndarray) -> np.ndarray:
+        """Distance from the footprint to the nearest wall [m], ``states[..., n] -> [...]``."""
+
+
+@dataclass
+class PlanningProblem:
+    """Start state, goal region and the robot's batched operations on one maze.
+
+    Attributes:
+        robot: the robot model (dynamics, footprint, observation).
+        maze: the map, at the robot's cell size.
+        start: the start state, ``[n]``.
+        goal: the goal position ``(x, y)``; reached when within ``goal_tolerance`` metres.
+        goal_tolerance: radius of the goal disc in metres.
+        name: a label for results and plots (the scenario name).
+    """
+
+    robot: Robot
+    maze: Maze
+    start: np.ndarray
+    goal: np.ndarray
+    goal_tolerance: float
+    name: str = ""
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.start = np.asarray(self.start, dtype=np.float64).copy()
+        self.goal = np.asarray(self.goal, dtype=np.float64).copy()
+        if self.start.shape != (self.robot.state_dim,):
+            raise ValueError(f"start must have shape ({self.robot.state_dim},), got {self.start.shape}")
+        if self.goal.shape != (2,):
+            raise ValueError(f"goal must be an (x, y) pair, got shape {self.goal.shape}")
+        if not np.isfinite(self.start).all() or not np.isfinite(self.goal).all():
+            raise ValueError("start and goal must be finite")
+        if self.goal_tolerance <= 0:
+            raise ValueError(f"goal_tolerance must be positive, got {self.goal_tolerance}")
+        if self.robot.in_collision(self.maze, self.start[None])[0]:
+            raise ValueError(f"start state {np.round(self.start[:2], 3).tolist()} is in collision "
+                             f"on map {self.maze.name!r}")
+
+    # --- properties planners read ---------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.robot.dt
+
+    @property
+    def state_dim(self) -> int:
+        return self.robot.state_dim
+
+    @property
+    def action_dim(self) -> int:
+        return self.robot.action_dim
+
+    @property
+    def action_low(self) -> np.ndarray:
+        return self.robot.action_low
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return self.robot.action_high
+
+    # --- batched operations ---------------------------------------------------------------
+    def propagate(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``states[B, n], actions[B, T, m] -> states[B, T+1, n]`` with the robot's dynamics."""
+        return self.robot.propagate(states, actions)
+
+    def is_valid(self, states: np.ndarray) -> np.ndarray:
+        """True where states (any leading shape) are collision-free."""
+        return ~self.robot.in_collision(self.maze, states)
+
+    def goal_distance(self, states: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(self.robot.position(states) - self.goal, axis=-1)
+
+    def goal_reached(self, states: np.ndarray) -> np.ndarray:
+        """True where the robot's position lies strictly inside the goal disc."""
+        return self.goal_distance(states) < self.goal_tolerance
+
+    def sample_positions(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` positions uniform over the whole map rectangle (walls included), ``[n, 2]``."""
+        xmin, xmax, ymin, ymax = self.maze.bounds
+        return np.column_stack([rng.uniform(xmin, xmax, n), rng.uniform(ymin, ymax, n)])
+
+    def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` random states with positions uniform over the map rectangle, ``[n, state_dim]``."""
+        return self.robot.sample_states(rng, self.sample_positions(rng, n))
+
+    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Planar distance between the positions of states ``a`` and ``b`` (broadcasting)."""
+        return np.linalg.norm(self.robot.position(a) - self.robot.position(b), axis=-1)
+
+    def local_map(self, states: np.ndarray) -> np.ndarray:
+        """Local occupancy crops ``[B, N, N]`` around states ``[B, n]``."""
+        return self.robot.local_map(self.maze, np.asarray(states).reshape(-1, self.state_dim))
+
+    def clearance(self, states: np.ndarray) -> np.ndarray:
+        return self.robot.clearance(self.maze, states)

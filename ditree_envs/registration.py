@@ -1,0 +1,29 @@
+"""Registers every ditree environment id with Gymnasium (idempotent)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from .scenarios import TEST_ORDER, VALIDATION_ORDER
+
+CAR_MAX_STEPS = 3000  # 60 s of simulated time
+
+
+def car_env_ids() -> list[str]:
+    """All registered CarMaze ids: per scenario, the training maze and the any-map env."""
+    return [f"CarMaze-{n}-v0" for n in TEST_ORDER + VALIDATION_ORDER] + ["CarMaze-Train-v0", "CarMaze-v0"]
+
+
+def _register(env_id: str, entry_point: str, max_steps: int, **kwargs) -> None:
+    if env_id in gym.registry:
+        return
+    gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps, kwargs=kwargs)
+
+
+def register_envs() -> None:
+    """Register the CarMaze (and, where available, AntMaze) ids."""
+    car = "ditree_envs.car.env:CarMazeEnv"
+    for name in TEST_ORDER + VALIDATION_ORDER:
+        _register(f"CarMaze-{name}-v0", car, CAR_MAX_STEPS, scenario=name)
+    _register("CarMaze-Train-v0", car, CAR_MAX_STEPS, maze_map="D4RL_large")
+    _register("CarMaze-v0", car, CAR_MAX_STEPS)

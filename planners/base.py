@@ -1,0 +1,138 @@
+"""The Planner protocol, the result every planner returns, and the planner registry.
+
+Every planner implements ``plan(problem, budget_s, seed) -> PlanResult``. Its tunables are a
+dataclass of :class:`Param` fields (a default and a one-line note on the trade-off), declared in
+one place and stored with every result. Register a planner with :func:`register_planner` so that
+``ditree-bench --planners NAME`` finds it; the harness needs no edit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+PHASES = ("sampling", "propagation", "collision", "nearest_neighbour")
+
+
+def param(default: Any, note: str) -> Any:
+    """A planner tunable: its default and a one-line note on what it trades off."""
+    return field(default=default, metadata={"note": note})
+
+
+def params_dict(cfg: Any) -> dict[str, Any]:
+    """A planner config dataclass as a plain dict (stored with every result)."""
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+
+
+def params_doc(cls: type) -> list[tuple[str, Any, str]]:
+    """(name, default, note) for each tunable of a config dataclass."""
+    return [(f.name, f.default, f.metadata.get("note", "")) for f in dataclasses.fields(cls)]
+
+
+@dataclass
+class PlanResult:
+    """What every planner returns.
+
+    Attributes:
+        success: a path reaching the goal region was found within the budget.
+        states: ``[T+1, n]`` the state path at the env's dt (row 0 is the start); empty on failure.
+        actions: ``[T, m]`` the actions that produce ``states`` from the start, one per env step.
+        time_to_solution_s: wall time from the call to the first solution (``nan`` on failure).
+        iterations: planner iterations (tree expansions, rollouts, ...).
+        tree_size: nodes in the search tree at the end (0 for tree-less planners).
+        time_split: seconds spent per phase (:data:`PHASES`), where the planner measures it.
+        params: the tunables the planner ran with.
+        implementation: which implementation ran (e.g. ``"ompl-2.0.1 oc.RRT"``).
+        tree: optional ``[E, 2, 2]`` planar tree edges (parent xy, child xy) for plots.
+        extra: anything else worth keeping (goal hits, restarts, ...).
+    """
+
+    success: bool
+    states: np.ndarray
+    actions: np.ndarray
+    time_to_solution_s: float = float("nan")
+    iterations: int = 0
+    tree_size: int = 0
+    time_split: dict[str, float] = field(default_factory=dict)
+    params: dict[str, Any] = field(default_factory=dict)
+    implementation: str = ""
+    tree: np.ndarray | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def failure(cls, problem: PlanningProblem, **kw) -> "PlanResult":
+        return cls(False, np.zeros((0, problem.state_dim)), np.zeros((0, problem.action_dim)), **kw)
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A motion planner: finds actions that take ``problem.start`` into the goal region."""
+
+    name: str
+
+    def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        """Plan for at most ``budget_s`` seconds of wall time, reproducibly for a given seed."""
+
+
+class Deadline:
+    """A wall-clock budget, checked inside long operations (a termination condition)."""
+
+    def __init__(self, budget_s: float):
+        if not budget_s > 0:
+            raise ValueError(f"budget must be > 0 seconds, got {budget_s}")
+        self.start = time.perf_counter()
+        self.end = self.start + float(budget_s)
+
+    def expired(self) -> bool:
+        return time.perf_counter() >= self.end
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+
+class PhaseTimer:
+    """Accumulates wall time per phase: ``with timer("collision"): ...``."""
+
+    def __init__(self) -> None:
+        self.totals = {p: 0.0 for p in PHASES}
+        self._phase = ""
+        self._t0 = 0.0
+
+    def __call__(self, phase: str) -> "PhaseTimer":
+        self._phase = phase
+        return self
+
+    def __enter__(self) -> "PhaseTimer":
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.totals[self._phase] = self.totals.get(self._phase, 0.0) + time.perf_counter() - self._t0
+
+
+# --- registry -------------------------------------------------------------------------------
+_REGISTRY: dict[str, Callable[..., Planner]] = {}
+
+
+def register_planner(name: str, factory: Callable[..., Planner]) -> None:
+    """Make ``factory(**params) -> Planner`` available under ``name`` (overrides an earlier one)."""
+    _REGISTRY[name] = factory
+
+
+def planner_names() -> list[str]:
+    from . import builtin  # noqa: F401  (registers the built-in planners)
+    return list(_REGISTRY)
+
+
+def make_planner(name: str, **params: Any) -> Planner:
+    """Build a registered planner by name; unknown names raise a KeyError listing the known ones."""
+    names = planner_names()
+    if name not in _REGISTRY:
+        raise KeyError(f"unknown planner {name!r}; known planners: {', '.join(names)}")
+    return _REGISTRY[name](**params)
