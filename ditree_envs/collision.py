@@ -49,9 +49,10 @@ class DiscChecker:
         w = (self._yc - np.asarray(y, dtype=np.float64)) * self._inv_s   # row coordinate
         c = np.floor(u)
         r = np.floor(w)
-        outside = (c < 0) | (c >= self._w) | (r < 0) | (r >= self._h) | ~np.isfinite(u + w)
-        ci = np.clip(c, 0, self._w - 1).astype(np.intp)
-        ri = np.clip(r, 0, self._h - 1).astype(np.intp)
+        # written so that NaN counts as outside (every comparison with NaN is False)
+        outside = ~((c >= 0) & (c < self._w) & (r >= 0) & (r < self._h))
+        ci = np.fmax(np.fmin(c, self._w - 1), 0).astype(np.intp)  # fmin/fmax drop NaN
+        ri = np.fmax(np.fmin(r, self._h - 1), 0).astype(np.intp)
         code = self._code[ri * self._w + ci]
         fx = u - c  # position inside the cell, in [0, 1)
         fy = w - r
@@ -117,8 +118,8 @@ class DiscChecker:
         w = (self._yc - np.asarray(y, dtype=np.float64)) * self._inv_s
         c = np.floor(u)
         r = np.floor(w)
-        ci = np.clip(c, 0, self._w - 1).astype(np.intp)
-        ri = np.clip(r, 0, self._h - 1).astype(np.intp)
+        ci = np.fmax(np.fmin(c, self._w - 1), 0).astype(np.intp)
+        ri = np.fmax(np.fmin(r, self._h - 1), 0).astype(np.intp)
         code = self._code[ri * self._w + ci]
         fx = np.clip(u - c, 0.0, 1.0)
         fy = np.clip(w - r, 0.0, 1.0)
@@ -132,5 +133,5 @@ class DiscChecker:
             dist = np.hypot(ddx, ddy)
             d = np.where((code >> bit) & 1, np.minimum(d, dist), d)
         d = np.where(code & 16, 0.0, d)
-        outside = (c < 0) | (c >= self._w) | (r < 0) | (r >= self._h)
+        outside = ~((c >= 0) & (c < self._w) & (r >= 0) & (r < self._h))
         return np.where(outside, 0.0, d * self.maze.cell_size - self.radius)

@@ -65,9 +65,16 @@ class CarMazeEnv(gym.Env):
             "start_heading_deg": start_heading_deg,
         }
         n = CAR.local_map_size
+        xmin, xmax, ymin, ymax = maze.bounds
+        diag = float(np.hypot(xmax - xmin, ymax - ymin))
+        # psi is integrated unwrapped; 1e4 rad is more than a time-limited episode can turn
+        lo = np.array([xmin - 1, ymin - 1, -1e4, dynamics.V_LIMITS[0], dynamics.D_LIMITS[0],
+                       dynamics.DELTA_LIMITS[0]])
+        hi = np.array([xmax + 1, ymax + 1, 1e4, dynamics.V_LIMITS[1], dynamics.D_LIMITS[1],
+                       dynamics.DELTA_LIMITS[1]])
         self.observation_space = spaces.Dict({
-            "state": spaces.Box(-np.inf, np.inf, (dynamics.STATE_DIM,), np.float64),
-            "goal": spaces.Box(-np.inf, np.inf, (2,), np.float64),
+            "state": spaces.Box(lo, hi, (dynamics.STATE_DIM,), np.float64),
+            "goal": spaces.Box(-diag, diag, (2,), np.float64),
             "local_map": spaces.Box(0.0, 1.0, (n, n), np.float32),
         })
         self.action_space = spaces.Box(CAR.action_low.astype(np.float32),
