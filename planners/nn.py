@@ -1,0 +1,173 @@
+"""An incremental nearest-neighbour index for tree planners.
+
+Tree planners insert one node (or a few) per iteration and query after every insertion, so an
+index that is rebuilt from scratch on each insertion costs O(n log n) per iteration (the
+reference implementation's KD-tree did that, and lagged one node behind). :class:`NearestNeighbors`
+keeps a static KD-tree (``scipy.spatial.cKDTree``) over most points plus a small brute-force buffer
+of the newest ones, and rebuilds the KD-tree only when the buffer has grown to a fraction of the
+tree (geometric rebuilding), capped at ``max_buffer`` points so that the brute-force part of a query
+stays cheap. Every point is findable immediately after :meth:`add`.
+
+Points can be removed (SST deactivates dominated nodes); removal is lazy: the point is masked out
+and the KD-tree is rebuilt once the removed points are a large fraction of it.
+
+Queries are batched (``queries[K, d]``), which DiTree uses to expand several nodes per policy call.
+The metric is Euclidean in feature space; weight or embed coordinates (e.g. ``cos``/``sin`` of a
+heading) before inserting to get another metric.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+class NearestNeighbors:
+    """Euclidean nearest-neighbour index with cheap inserts, lazy removal and batched queries.
+
+    Args:
+        dim: feature dimension.
+        rebuild_ratio: rebuild the KD-tree when the brute-force buffer holds more than this
+            fraction of the points in the tree (smaller = faster queries, more rebuilds).
+        min_buffer: the buffer may always hold this many points before a rebuild.
+        max_buffer: ... and never more than this many (bounds the brute-force cost of a query).
+    """
+
+    def __init__(self, dim: int, rebuild_ratio: float = 0.25, min_buffer: int = 256,
+                 max_buffer: int = 4096):
+        if dim < 1:
+            raise ValueError(f"dim must be >= 1, got {dim}")
+        self.dim = int(dim)
+        self.rebuild_ratio = float(rebuild_ratio)
+        self.min_buffer = int(min_buffer)
+        self.max_buffer = max(int(max_buffer), self.min_buffer)
+        self._pts = np.empty((1024, self.dim))
+        self._alive = np.zeros(1024, dtype=bool)
+        self._n = 0                 # points ever added (ids are 0.._n-1)
+        self._n_alive = 0
+        self._tree: cKDTree | None = None
+        self._tree_ids = np.zeros(0, dtype=np.intp)  # KD-tree row -> point id
+        self._tree_dead = 0         # removed points still inside the KD-tree
+        self._buf_start = 0         # ids >= _buf_start are in the buffer
+        self.rebuilds = 0
+
+    # --- updates --------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._n_alive
+
+    def add(self, points: np.ndarray) -> np.ndarray:
+        """Insert ``points[k, d]`` (or one ``[d]`` point); returns their ids (consecutive)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, self.dim)
+        k = len(p)
+        if self._n + k > len(self._pts):
+            cap = max(2 * len(self._pts), self._n + k)
+            pts = np.empty((cap, self.dim))
+            pts[:self._n] = self._pts[:self._n]
+            alive = np.zeros(cap, dtype=bool)
+            alive[:self._n] = self._alive[:self._n]
+            self._pts, self._alive = pts, alive
+        ids = np.arange(self._n, self._n + k)
+        self._pts[self._n:self._n + k] = p
+        self._alive[self._n:self._n + k] = True
+        self._n += k
+        self._n_alive += k
+        limit = min(self.max_buffer, max(self.min_buffer, self.rebuild_ratio * len(self._tree_ids)))
+        if self._n - self._buf_start > limit:
+            self._rebuild()
+        return ids
+
+    def remove(self, ids) -> None:
+        """Remove points by id (already removed ids are ignored)."""
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.intp))
+        ids = ids[self._alive[ids]]
+        if len(ids) == 0:
+            return
+        self._alive[ids] = False
+        self._n_alive -= len(ids)
+        self._tree_dead += int(np.count_nonzero(ids < self._buf_start))
+        if self._tree_dead > 0.5 * len(self._tree_ids):
+            self._rebuild()
+
+    def point(self, i: int) -> np.ndarray:
+        return self._pts[i]
+
+    def alive(self, i: int) -> bool:
+        return bool(self._alive[i])
+
+    def _rebuild(self) -> None:
+        ids = np.flatnonzero(self._alive[:self._n])
+        self._tree_ids = ids
+        self._tree = cKDTree(self._pts[ids]) if len(ids) else None
+        self._tree_dead = 0
+        self._buf_start = self._n
+        self.rebuilds += 1
+
+    # --- queries --------------------------------------------------------------------------
+    def nearest(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest live point to each of ``queries[K, d]``: ``(ids[K], distances[K])``."""
+        q = np.asarray(queries, dtype=np.float64).reshape(-1, self.dim)
+        if self._n_alive == 0:
+            raise ValueError("nearest() on an empty index")
+        K = len(q)
+        best_d = np.full(K, np.inf)
+        best_i = np.full(K, -1, dtype=np.intp)
+        if self._tree is not None:
+            if self._tree_dead == 0:
+                d, r = self._tree.query(q, k=1)
+                best_d, best_i = d, self._tree_ids[r]
+            else:
+                best_d, best_i = self._tree_nearest_live(q)
+        bi = np.arange(self._buf_start, self._n)
+        bi = bi[self._alive[bi]]
+        if len(bi):
+            diff = q[:, None, :] - self._pts[bi][None, :, :]
+            d2 = np.einsum("kbd,kbd->kb", diff, diff)
+            j = np.argmin(d2, axis=1)
+            bd = np.sqrt(d2[np.arange(K), j])
+            closer = bd < best_d
+            best_d = np.where(closer, bd, best_d)
+            best_i = np.where(closer, bi[j], best_i)
+        return best_i, best_d
+
+    def _tree_nearest_live(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest live KD-tree point when some tree points were removed (widening k-NN)."""
+        n_tree = len(self._tree_ids)
+        k = min(n_tree, 8)
+        out_d = np.full(len(q), np.inf)
+        out_i = np.full(len(q), -1, dtype=np.intp)
+        todo = np.arange(len(q))
+        while len(todo):
+            d, r = self._tree.query(q[todo], k=k)
+            d = d.reshape(len(todo), k)
+            r = r.reshape(len(todo), k)
+            ids = self._tree_ids[np.minimum(r, n_tree - 1)]
+            live = self._alive[ids] & (r < n_tree)
+            found = live.any(axis=1)
+            j = np.argmax(live, axis=1)
+            rows = np.flatnonzero(found)
+            out_d[todo[rows]] = d[rows, j[rows]]
+            out_i[todo[rows]] = ids[rows, j[rows]]
+            if k >= n_tree:
+                break
+            todo = todo[~found]
+            k = min(n_tree, 4 * k)
+        return out_d, out_i
+
+    def within(self, query: np.ndarray, radius: float) -> np.ndarray:
+        """Ids of the live points within ``radius`` of one ``query[d]`` (unordered)."""
+        q = np.asarray(query, dtype=np.float64).reshape(self.dim)
+        parts = []
+        if self._tree is not None:
+            r = np.asarray(self._tree.query_ball_point(q, radius), dtype=np.intp)
+            if len(r):
+                ids = self._tree_ids[r]
+                parts.append(ids[self._alive[ids]] if self._tree_dead else ids)
+        bi = np.arange(self._buf_start, self._n)
+        if len(bi):
+            diff = self._pts[bi] - q
+            inside = np.einsum("bd,bd->b", diff, diff) <= radius * radius
+            bi = bi[inside]
+            parts.append(bi[self._alive[bi]])
+        if not parts:
+            return np.zeros(0, dtype=np.intp)
+        return np.concatenate(parts)
