@@ -22,6 +22,7 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+from numba import njit
 
 DT = 0.02  # s, one env step = one explicit Euler step
 
@@ -46,21 +47,30 @@ DELTA_LIMITS = (-0.4, 0.4)
 V_LIMITS = (0.0, 10.0)
 
 
+def _make_derivatives(cos, sin, tanh):
+    """The model's equations, closed over a math backend's cos, sin and tanh."""
+
+    def derivatives(x, y, psi, v, D, delta, u_D, u_delta):
+        fx = (CM1 - CM2 * v) * D - CR2 * v * v - CR0 * tanh(5.0 * v)
+        beta = C1 * delta
+        return (
+            v * cos(psi + beta),
+            v * sin(psi + beta),
+            C2 * v * delta,
+            (fx / M) * cos(beta),
+            u_D,
+            u_delta,
+        )
+
+    return derivatives
+
+
 def derivatives(x, y, psi, v, D, delta, u_D, u_delta, lib):
     """Time derivatives of the six states; ``lib`` supplies cos, sin and tanh.
 
     Works on floats (``lib=math``), numpy arrays (``lib=numpy``) and CasADi symbols (``lib=casadi``).
     """
-    fx = (CM1 - CM2 * v) * D - CR2 * v * v - CR0 * lib.tanh(5.0 * v)
-    beta = C1 * delta
-    return (
-        v * lib.cos(psi + beta),
-        v * lib.sin(psi + beta),
-        C2 * v * delta,
-        (fx / M) * lib.cos(beta),
-        u_D,
-        u_delta,
-    )
+    return _make_derivatives(lib.cos, lib.sin, lib.tanh)(x, y, psi, v, D, delta, u_D, u_delta)
 
 
 def casadi_model():
@@ -98,12 +108,64 @@ def _check_shapes(states: np.ndarray, actions: np.ndarray) -> None:
         raise ValueError("states contain NaN or inf")
 
 
+_derivs_scalar = njit(cache=True)(_make_derivatives(math.cos, math.sin, math.tanh))
+
+
+@njit(cache=True)
+def _clipf(v, lo, hi):
+    return lo if v < lo else (hi if v > hi else v)
+
+
+@njit(cache=True)
+def _step(x, y, psi, v, D, delta, u_D, u_delta):
+    u_D = _clipf(u_D, ACTION_LOW[0], ACTION_HIGH[0])
+    u_delta = _clipf(u_delta, ACTION_LOW[1], ACTION_HIGH[1])
+    dx, dy, dpsi, dv, dD, ddelta = _derivs_scalar(x, y, psi, v, D, delta, u_D, u_delta)
+    return (x + DT * dx, y + DT * dy, psi + DT * dpsi, _clipf(v + DT * dv, V_LIMITS[0], V_LIMITS[1]),
+            _clipf(D + DT * dD, D_LIMITS[0], D_LIMITS[1]),
+            _clipf(delta + DT * ddelta, DELTA_LIMITS[0], DELTA_LIMITS[1]))
+
+
+@njit(cache=True)
+def _propagate_kernel(states, actions, out):
+    B, T = actions.shape[0], actions.shape[1]
+    for b in range(B):
+        x, y, psi, v, D, delta = (states[b, 0], states[b, 1], states[b, 2], states[b, 3],
+                                  states[b, 4], states[b, 5])
+        out[b, 0, 0] = x
+        out[b, 0, 1] = y
+        out[b, 0, 2] = psi
+        out[b, 0, 3] = v
+        out[b, 0, 4] = D
+        out[b, 0, 5] = delta
+        for t in range(T):
+            x, y, psi, v, D, delta = _step(x, y, psi, v, D, delta, actions[b, t, 0], actions[b, t, 1])
+            out[b, t + 1, 0] = x
+            out[b, t + 1, 1] = y
+            out[b, t + 1, 2] = psi
+            out[b, t + 1, 3] = v
+            out[b, t + 1, 4] = D
+            out[b, t + 1, 5] = delta
+
+
 def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """Integrate a batch of action sequences: ``states[B, 6], actions[B, T, 2] -> [B, T+1, 6]``.
 
     Row ``t`` of the result is the state after ``t`` steps; row 0 is the input state. Stateless
     and deterministic; explicit Euler at :data:`DT` with the limits of the module docstring.
+    Compiled with numba from :func:`derivatives`' equations (the per-step numpy version,
+    :func:`propagate_numpy`, gives the same numbers and is kept as the readable reference).
     """
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    actions = np.ascontiguousarray(actions, dtype=np.float64)
+    _check_shapes(states, actions)
+    out = np.empty((actions.shape[0], actions.shape[1] + 1, STATE_DIM))
+    _propagate_kernel(states, actions, out)
+    return out
+
+
+def propagate_numpy(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """The same integration as :func:`propagate`, vectorised over the batch with numpy."""
     states = np.asarray(states, dtype=np.float64)
     actions = np.asarray(actions, dtype=np.float64)
     _check_shapes(states, actions)
@@ -122,28 +184,14 @@ def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         v = np.clip(v + DT * dv, *V_LIMITS)
         D = np.clip(D + DT * dD, *D_LIMITS)
         delta = np.clip(delta + DT * ddelta, *DELTA_LIMITS)
-        row = out[:, t + 1]
-        row[:, 0] = x
-        row[:, 1] = y
-        row[:, 2] = psi
-        row[:, 3] = v
-        row[:, 4] = D
-        row[:, 5] = delta
+        out[:, t + 1] = np.column_stack([x, y, psi, v, D, delta])
     return out
-
-
-def _clip(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
 
 
 def step_scalar(s, u_D: float, u_delta: float) -> tuple[float, ...]:
     """One Euler step for one state given as six floats; for per-step callbacks (OMPL)."""
-    x, y, psi, v, D, delta = s
-    u_D = _clip(u_D, ACTION_LOW[0], ACTION_HIGH[0])
-    u_delta = _clip(u_delta, ACTION_LOW[1], ACTION_HIGH[1])
-    dx, dy, dpsi, dv, dD, ddelta = derivatives(x, y, psi, v, D, delta, u_D, u_delta, math)
-    return (x + DT * dx, y + DT * dy, psi + DT * dpsi, _clip(v + DT * dv, *V_LIMITS),
-            _clip(D + DT * dD, *D_LIMITS), _clip(delta + DT * ddelta, *DELTA_LIMITS))
+    return _step(float(s[0]), float(s[1]), float(s[2]), float(s[3]), float(s[4]), float(s[5]),
+                 float(u_D), float(u_delta))
 
 
 def wrap_angle(a):

@@ -155,3 +155,16 @@ def test_local_map_is_in_the_car_frame():
     assert east.shape == (20, 20)
     assert east[10, 0] == 1 and east[10, 12] == 0
     assert north[19, 10] == 1 and north[10, 10] == 0
+
+
+def test_compiled_kernels_match_numpy_references():
+    rng = np.random.default_rng(2)
+    s = np.column_stack([rng.uniform(-3, 3, (64, 2)), rng.uniform(-6, 6, 64), rng.uniform(0, 4, 64),
+                         rng.uniform(-1, 1, 64), rng.uniform(-0.4, 0.4, 64)])
+    a = rng.uniform(-12, 12, (64, 50, 2))
+    np.testing.assert_allclose(dynamics.propagate(s, a), dynamics.propagate_numpy(s, a), rtol=0, atol=1e-9)
+    maze = Maze.load(MAP)
+    chk = DiscChecker(maze, DISC_RADIUS)
+    pts = rng.uniform(-3.5, 3.5, (20000, 2))
+    np.testing.assert_array_equal(chk.collides(pts[:, 0], pts[:, 1]), chk.collides_numpy(pts[:, 0], pts[:, 1]))
+    assert chk.collides(np.float64(0.0), np.float64(0.0)).shape == ()
