@@ -18,6 +18,9 @@ def _lazy(module: str, cls: str):
 
 # name -> (module, class); the planner issues fill this table in
 BUILTIN = {
+    "rrt": (".ompl_rrt", "OMPLRRT"),
+    "sst": (".sst", "SST"),
+    "rrt-uniform": (".rrt_uniform", "UniformRRT"),
 }
 
 for _name, (_mod, _cls) in BUILTIN.items():

@@ -1,0 +1,106 @@
+"""Tune a baseline planner's settings on the validation scenarios (never on the test scenarios).
+
+Runs one planner configuration on ValSmall, ValLarge and ValXL for a few seeds, one trial per
+fresh worker process (OMPL objects are not picklable and OMPL's RNG is process-global), with a
+single worker so that the machine's other core stays free, and prints success, time to solution
+and path length per scenario. Seeds start at 1000, far from the benchmark's test seeds.
+
+Example::
+
+    python -m benchmarks.tune_baselines rrt --set max_steps=64 --set goal_bias=0.1 --seeds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import multiprocessing as mp
+import statistics
+import sys
+import time
+
+from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
+
+SEED0 = 1000
+
+
+def _trial(args: tuple[str, dict, str, int, float]) -> dict:
+    planner_name, params, scenario, seed, budget = args
+    import gymnasium as gym
+    import numpy as np
+
+    import ditree_envs  # noqa: F401  (registers the envs)
+    from planners import make_planner
+
+    env = gym.make(f"CarMaze-{scenario}-v0")
+    env.reset(seed=0)
+    problem = env.unwrapped.planning_problem()
+    planner = make_planner(planner_name, **params)
+    t0 = time.perf_counter()
+    res = planner.plan(problem, budget, seed)
+    wall = time.perf_counter() - t0
+    length = float(np.linalg.norm(np.diff(res.states[:, :2], axis=0), axis=1).sum()) if res.success else None
+    ok = res.success
+    if ok:  # trust nothing: re-simulate and re-check
+        sim = problem.propagate(problem.start[None], res.actions[None])[0]
+        ok = bool(np.allclose(sim, res.states, atol=1e-9) and problem.is_valid(sim).all()
+                  and problem.goal_reached(sim[-1:])[0])
+    return {"scenario": scenario, "seed": seed, "success": ok, "tts": res.time_to_solution_s,
+            "wall": wall, "length": length, "tree": res.tree_size, "iterations": res.iterations,
+            "impl": res.implementation, "split": {k: round(v, 3) for k, v in res.time_split.items()}}
+
+
+def _parse_value(text: str):
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("planner")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a planner tunable (repeatable)")
+    ap.add_argument("--scenarios", nargs="+", default=VALIDATION_ORDER)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--budget", type=float, default=30.0)
+    ap.add_argument("--json", help="append one JSON line per trial to this file")
+    a = ap.parse_args(argv)
+    bad = [s for s in a.scenarios if s in TEST_ORDER]
+    if bad:
+        ap.error(f"{bad} are test scenarios; tune on the validation scenarios only")
+    params = {}
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        params[k] = _parse_value(v)
+    jobs = [(a.planner, params, sc, SEED0 + k, a.budget) for sc in a.scenarios for k in range(a.seeds)]
+    ctx = mp.get_context("spawn")
+    rows = []
+    with ctx.Pool(1, maxtasksperchild=1) as pool:
+        for r in pool.imap(_trial, jobs):
+            rows.append(r)
+            if a.json:
+                with open(a.json, "a") as fh:
+                    fh.write(json.dumps({"planner": a.planner, "params": params, **r}) + "\n")
+    print(f"{a.planner} {params} budget {a.budget:g}s  impl: {rows[0]['impl']}")
+    all_t = []
+    for sc in a.scenarios:
+        rs = [r for r in rows if r["scenario"] == sc]
+        ok = [r for r in rs if r["success"]]
+        ts = [r["tts"] for r in ok]
+        all_t += ts + [float("inf")] * (len(rs) - len(ok))
+        med_t = statistics.median(ts) if ts else float("nan")
+        mean_t = statistics.mean(ts) if ts else float("nan")
+        med_l = statistics.median(r["length"] for r in ok) if ok else float("nan")
+        med_n = statistics.median(r["tree"] for r in rs)
+        print(f"  {sc:9s} success {len(ok)}/{len(rs)}  median t {med_t:6.2f}s  mean t {mean_t:6.2f}s  "
+              f"median length {med_l:6.1f} m  median tree {med_n:.0f}")
+    print(f"  {'all':9s} median t (failures = inf) {statistics.median(all_t):.2f}s")
+    sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,349 @@
+"""OMPL's kinodynamic RRT (``ompl.control.RRT``) on a :class:`PlanningProblem`.
+
+OMPL runs the search in C++ and calls back into Python for every 0.02 s propagation step (the
+robot's own scalar dynamics step) and for every state's validity (the robot's own exact collision
+test, returning a Python ``bool``: OMPL 2.0.1 fails on ``numpy.bool_``). One RRT iteration samples a
+state (the goal region with probability ``goal_bias``), takes the nearest tree node in OMPL's state
+metric, draws one uniformly random control and a duration of ``min_steps..max_steps`` steps, and
+propagates while the states stay valid; the valid part is kept when it is at least ``min_steps``
+long. OMPL tests the goal only at tree nodes (every step only with ``intermediate_states``).
+
+The returned path is OMPL's control sequence expanded to one action per env step, re-simulated
+from the start with ``problem.propagate`` and cut at its first state inside the goal; the
+re-simulated path must be valid and end in the goal, or the run counts as a failure.
+
+The robot provides scalar hooks (see :func:`scalar_hooks`); a robot without them is driven through
+its batched ``propagate`` / ``in_collision`` with a batch of one, which works but is slower.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+from .base import PlanResult, param, params_dict
+
+
+@dataclass
+class OMPLRRTConfig:
+    """Tunables of the OMPL RRT baseline (chosen on the validation scenarios, docs/planners.md)."""
+
+    min_steps: int = param(8, "shortest edge in env steps; OMPL drops valid prefixes shorter than "
+                              "this (short = finer, more nodes; long = faster spread)")
+    max_steps: int = param(64, "longest edge in env steps (one random control held this long at "
+                               "most); 64 steps = 1.28 s, the edge length DiTree uses")
+    goal_bias: float = param(0.05, "probability that the random sample is drawn in the goal "
+                                   "region instead of the whole state space")
+    state_space: str = param("realvector", "'realvector': R^n with the weights below applied as "
+                                           "scales; 'compound': R^2 x SO2 x R^k with weighted "
+                                           "sum-of-parts distance (wraps the heading)")
+    heading_weight: float = param(0.3, "metric weight of the heading [per rad] relative to the "
+                                       "position [per m]")
+    other_weight: float = param(0.3, "metric weight of the remaining state coordinates (speed, "
+                                     "throttle, steering for the car)")
+    intermediate_states: bool = param(False, "add every propagation step as a tree node (goal "
+                                             "tested at every step, 64x larger tree)")
+
+
+# --- the robot's scalar hooks ------------------------------------------------------------------
+@dataclass
+class ScalarHooks:
+    """Per-state callables for OMPL callbacks.
+
+    Attributes:
+        step: ``step(state, action) -> next state`` for one env step (sequences of floats).
+        collides: ``collides(state) -> bool`` the robot's exact collision test on the maze.
+        angle_dims: indices of state coordinates that are angles (wrapped to [-pi, pi) in OMPL).
+        implementation: how the hooks are computed (recorded with the result).
+    """
+
+    step: Callable[[list, list], tuple]
+    collides: Callable[[list], bool]
+    angle_dims: tuple[int, ...]
+    implementation: str
+
+
+def scalar_hooks(problem: PlanningProblem) -> ScalarHooks:
+    """The robot's scalar step and collision test, or batched fallbacks (B = 1).
+
+    A robot can provide ``scalar_hooks(maze) -> ScalarHooks`` itself; the car's are built here from
+    ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``.
+    """
+    robot, maze = problem.robot, problem.maze
+    own = getattr(robot, "scalar_hooks", None)
+    if callable(own):
+        return own(maze)
+    if robot.name == "car" and hasattr(robot, "collides_scalar"):
+        from ditree_envs.car import dynamics
+
+        step_scalar = dynamics.step_scalar
+        collides_scalar = robot.collides_scalar
+
+        def car_step(s, u):
+            return step_scalar(s, u[0], u[1])
+
+        def car_collides(s):
+            return collides_scalar(maze, s[0], s[1], s[2])
+
+        return ScalarHooks(car_step, car_collides, (2,), "python-scalar")
+
+    n = problem.state_dim
+
+    def batched_step(s, u):
+        nxt = robot.propagate(np.asarray(s, dtype=np.float64).reshape(1, n),
+                              np.asarray(u, dtype=np.float64).reshape(1, 1, -1))
+        return nxt[0, 1].tolist()
+
+    def batched_collides(s):
+        return bool(robot.in_collision(maze, np.asarray(s, dtype=np.float64).reshape(1, n))[0])
+
+    return ScalarHooks(batched_step, batched_collides, (), "batched-B1")
+
+
+def state_bounds(problem: PlanningProblem, angle_dims, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling bounds for each state coordinate: the map for (x, y), [-pi, pi] for angles, and
+    the range of the robot's own ``sample_states`` (padded by 1 %, start included) for the rest."""
+    xmin, xmax, ymin, ymax = problem.maze.bounds
+    rng = np.random.default_rng(seed)
+    s = np.vstack([problem.sample_states(rng, 4096), problem.start[None]])
+    lo, hi = s.min(axis=0), s.max(axis=0)
+    pad = 0.01 * (hi - lo)
+    lo, hi = lo - pad, hi + pad
+    lo[0], hi[0], lo[1], hi[1] = xmin, xmax, ymin, ymax
+    for d in angle_dims:
+        lo[d], hi[d] = -math.pi, math.pi
+    hi = np.maximum(hi, lo + 1e-9)
+    return lo, hi
+
+
+# --- the planner --------------------------------------------------------------------------------
+class OMPLRRT:
+    """OMPL 2.0.1's ``control.RRT`` with the project's dynamics and collision test."""
+
+    name = "rrt"
+
+    def __init__(self, **params):
+        self.cfg = OMPLRRTConfig(**params)
+        if not 1 <= self.cfg.min_steps <= self.cfg.max_steps:
+            raise ValueError("need 1 <= min_steps <= max_steps")
+        if self.cfg.state_space not in ("realvector", "compound"):
+            raise ValueError(f"state_space must be 'realvector' or 'compound', got {self.cfg.state_space!r}")
+
+    def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        t0 = time.perf_counter()
+        try:
+            from ompl import base as ob
+            from ompl import control as oc
+            from ompl import util as ou
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise ImportError("the 'rrt' planner needs OMPL: pip install 'ditree[ompl]'") from exc
+        import ompl
+
+        cfg = self.cfg
+        ou.setLogLevel(ou.LOG_NONE)  # re-seeding in one process logs a harmless error
+        ou.RNG.setSeed(int(seed) + 1)  # OMPL ignores seed 0
+        ou.setLogLevel(ou.LOG_ERROR)
+        pyrng = random.Random(int(seed) + 1)
+        hooks = scalar_hooks(problem)
+        n, m = problem.state_dim, problem.action_dim
+        dt = problem.dt
+        lo, hi = state_bounds(problem, hooks.angle_dims, seed)
+        layout = _Layout(ob, cfg, n, hooks.angle_dims, lo, hi)
+        space = layout.space
+
+        cspace = oc.RealVectorControlSpace(space, m)
+        cb = ob.RealVectorBounds(m)
+        for i in range(m):
+            cb.setLow(i, float(problem.action_low[i]))
+            cb.setHigh(i, float(problem.action_high[i]))
+        cspace.setBounds(cb)
+        ss = oc.SimpleSetup(cspace)
+        si = ss.getSpaceInformation()
+
+        step, collides = hooks.step, hooks.collides
+        read, write = layout.read, layout.write
+        calls = [0]
+        rng_m = range(m)
+
+        def propagate(start, control, duration, result):
+            calls[0] += 1
+            write(result, step(read(start), [control[i] for i in rng_m]))
+
+        def is_valid(state):
+            return not collides(read(state))
+
+        ss.setStatePropagator(propagate)
+        ss.setStateValidityChecker(is_valid)
+        si.setPropagationStepSize(dt)
+        si.setMinMaxControlDuration(cfg.min_steps, cfg.max_steps)
+
+        start = space.allocState()
+        write(start, problem.start.tolist())
+        ss.setStartState(start)
+        goal = _make_goal(ob, si, problem, layout, lo, hi, pyrng)
+        ss.setGoal(goal)
+        planner = oc.RRT(si)
+        planner.setGoalBias(cfg.goal_bias)
+        planner.setIntermediateStates(cfg.intermediate_states)
+        ss.setPlanner(planner)
+        ss.setup()
+
+        remaining = budget_s - (time.perf_counter() - t0)
+        status = ss.solve(remaining) if remaining > 0 else None
+        elapsed = time.perf_counter() - t0
+        solved = status is not None and ss.haveExactSolutionPath()
+
+        pd = ob.PlannerData(si)
+        ss.getPlannerData(pd)
+        tree = _tree_edges(pd, read)
+        common = dict(iterations=max(pd.numVertices() - 1, 0), tree_size=pd.numVertices(),
+                      params=params_dict(cfg), tree=tree,
+                      implementation=f"ompl-{ompl.__version__ if hasattr(ompl, '__version__') else '2.0.1'}"
+                                     f" control.RRT ({cfg.state_space}, {hooks.implementation})")
+        common["extra"] = {"propagation_steps": calls[0],
+                           "status": status.asString() if status is not None else "no time"}
+        if not solved:
+            return PlanResult.failure(problem, **common)
+        path = ss.getSolutionPath()
+        controls = [[c[i] for i in range(m)] for c in path.getControls()]
+        steps = [int(round(d / dt)) for d in path.getControlDurations()]
+        actions = np.repeat(np.asarray(controls, dtype=np.float64).reshape(-1, m), steps, axis=0)
+        return finish_path(problem, actions, elapsed, common)
+
+
+def finish_path(problem: PlanningProblem, actions: np.ndarray, elapsed: float, common: dict) -> PlanResult:
+    """Re-simulate ``actions`` from the start, cut at the first goal state, and verify the path."""
+    states = problem.propagate(problem.start[None], actions[None])[0]
+    hit = np.flatnonzero(problem.goal_reached(states[1:]))
+    if len(hit):
+        actions = actions[:hit[0] + 1]
+        states = states[:hit[0] + 2]
+    ok = len(hit) > 0 and bool(problem.is_valid(states).all())
+    if not ok:
+        common["extra"]["resimulation_failed"] = True
+        return PlanResult.failure(problem, **common)
+    return PlanResult(True, states, actions, time_to_solution_s=elapsed, **common)
+
+
+class _Layout:
+    """How a robot state maps onto an OMPL state: read/write as lists of floats."""
+
+    def __init__(self, ob, cfg: OMPLRRTConfig, n: int, angle_dims, lo, hi):
+        angles = tuple(d for d in angle_dims if d >= 2)
+        w = [1.0, 1.0] + [cfg.heading_weight if i in angles else cfg.other_weight for i in range(2, n)]
+        w = [max(x, 1e-6) for x in w]
+        two_pi, pi = 2.0 * math.pi, math.pi
+
+        def wrap(vals):
+            for d in angles:
+                a = vals[d]
+                if a >= pi or a < -pi:
+                    vals[d] = (a + pi) % two_pi - pi
+            return vals
+
+        if cfg.state_space == "realvector":
+            space = ob.RealVectorStateSpace(n)
+            b = ob.RealVectorBounds(n)
+            for i in range(n):
+                b.setLow(i, float(lo[i]) * w[i])
+                b.setHigh(i, float(hi[i]) * w[i])
+            space.setBounds(b)
+            inv = [1.0 / x for x in w]
+            rng_n = range(n)
+
+            def read(st):
+                v = st[0:n]
+                return [v[i] * inv[i] for i in rng_n]
+
+            def write(st, vals):
+                vals = wrap(list(vals))
+                st[0:n] = [vals[i] * w[i] for i in rng_n]
+        else:
+            rest = [i for i in range(2, n) if i not in angles]
+            space = ob.CompoundStateSpace()
+            pos = ob.RealVectorStateSpace(2)
+            pb = ob.RealVectorBounds(2)
+            for i in range(2):
+                pb.setLow(i, float(lo[i]))
+                pb.setHigh(i, float(hi[i]))
+            pos.setBounds(pb)
+            space.addSubspace(pos, 1.0)
+            for _ in angles:
+                space.addSubspace(ob.SO2StateSpace(), cfg.heading_weight)
+            if rest:
+                rv = ob.RealVectorStateSpace(len(rest))
+                rb = ob.RealVectorBounds(len(rest))
+                for j, i in enumerate(rest):
+                    rb.setLow(j, float(lo[i]))
+                    rb.setHigh(j, float(hi[i]))
+                rv.setBounds(rb)
+                space.addSubspace(rv, cfg.other_weight)
+            na, nr = len(angles), len(rest)
+
+            def read(st):
+                v = [0.0] * n
+                v[0], v[1] = st[0][0:2]
+                for j, d in enumerate(angles):
+                    v[d] = st[1 + j].value
+                if nr:
+                    r = st[1 + na][0:nr]
+                    for j, i in enumerate(rest):
+                        v[i] = r[j]
+                return v
+
+            def write(st, vals):
+                vals = wrap(list(vals))
+                st[0][0:2] = vals[0:2]
+                for j, d in enumerate(angles):
+                    st[1 + j].value = vals[d]
+                if nr:
+                    st[1 + na][0:nr] = [vals[i] for i in rest]
+        self.space, self.read, self.write, self.weights = space, read, write, w
+
+
+def _make_goal(ob, si, problem: PlanningProblem, layout: _Layout, lo, hi, pyrng: random.Random):
+    """An (x, y) disc goal region that OMPL can also sample from (so that goal_bias acts)."""
+    gx, gy = float(problem.goal[0]), float(problem.goal[1])
+    r = float(problem.goal_tolerance)
+    n = problem.state_dim
+    read, write = layout.read, layout.write
+    lo_l, hi_l = [float(x) for x in lo], [float(x) for x in hi]
+
+    class DiscGoal(ob.GoalSampleableRegion):
+        def __init__(self):
+            super().__init__(si)
+            # strictly inside, like problem.goal_reached
+            self.setThreshold(r * (1.0 - 1e-9))
+
+        def distanceGoal(self, st):
+            v = read(st)
+            return math.hypot(v[0] - gx, v[1] - gy)
+
+        def sampleGoal(self, st):
+            rho = 0.999 * r * math.sqrt(pyrng.random())
+            phi = pyrng.uniform(-math.pi, math.pi)
+            v = [pyrng.uniform(lo_l[i], hi_l[i]) for i in range(n)]
+            v[0], v[1] = gx + rho * math.cos(phi), gy + rho * math.sin(phi)
+            write(st, v)
+
+        def maxSampleCount(self):
+            return 1 << 30
+
+    return DiscGoal()
+
+
+def _tree_edges(pd, read) -> np.ndarray:
+    """Planar tree edges ``[E, 2, 2]`` (parent xy, child xy) from OMPL's PlannerData."""
+    nv = pd.numVertices()
+    xy = [read(pd.getVertex(i).getState())[0:2] for i in range(nv)]
+    edges = [(xy[i], xy[j]) for i in range(nv) for j in pd.getEdges(i)]
+    return np.asarray(edges, dtype=np.float64).reshape(-1, 2, 2)
+
+
