@@ -155,19 +155,24 @@ class NearestNeighbors:
 
     def within(self, query: np.ndarray, radius: float) -> np.ndarray:
         """Ids of the live points within ``radius`` of one ``query[d]`` (unordered)."""
-        q = np.asarray(query, dtype=np.float64).reshape(self.dim)
-        parts = []
+        return self.within_many(np.asarray(query, dtype=np.float64).reshape(1, self.dim), radius)[0]
+
+    def within_many(self, queries: np.ndarray, radius: float) -> list[np.ndarray]:
+        """For each of ``queries[K, d]``, the ids of the live points within ``radius``."""
+        q = np.asarray(queries, dtype=np.float64).reshape(-1, self.dim)
+        K = len(q)
+        parts: list[list[np.ndarray]] = [[] for _ in range(K)]
         if self._tree is not None:
-            r = np.asarray(self._tree.query_ball_point(q, radius), dtype=np.intp)
-            if len(r):
-                ids = self._tree_ids[r]
-                parts.append(ids[self._alive[ids]] if self._tree_dead else ids)
+            for k, r in enumerate(self._tree.query_ball_point(q, radius)):
+                if r:
+                    ids = self._tree_ids[np.asarray(r, dtype=np.intp)]
+                    parts[k].append(ids[self._alive[ids]] if self._tree_dead else ids)
         bi = np.arange(self._buf_start, self._n)
+        bi = bi[self._alive[bi]]
         if len(bi):
-            diff = self._pts[bi] - q
-            inside = np.einsum("bd,bd->b", diff, diff) <= radius * radius
-            bi = bi[inside]
-            parts.append(bi[self._alive[bi]])
-        if not parts:
-            return np.zeros(0, dtype=np.intp)
-        return np.concatenate(parts)
+            diff = q[:, None, :] - self._pts[bi][None, :, :]
+            inside = np.einsum("kbd,kbd->kb", diff, diff) <= radius * radius
+            for k in np.flatnonzero(inside.any(axis=1)):
+                parts[k].append(bi[inside[k]])
+        empty = np.zeros(0, dtype=np.intp)
+        return [np.concatenate(p) if len(p) > 1 else (p[0] if p else empty) for p in parts]

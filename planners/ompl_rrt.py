@@ -29,6 +29,7 @@ import numpy as np
 from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param, params_dict
+from .tree import finish_path
 
 
 @dataclass
@@ -137,99 +138,119 @@ class OMPLRRT:
             raise ValueError(f"state_space must be 'realvector' or 'compound', got {self.cfg.state_space!r}")
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        t0 = time.perf_counter()
-        try:
-            from ompl import base as ob
-            from ompl import control as oc
-            from ompl import util as ou
-        except ImportError as exc:  # pragma: no cover - depends on the install
-            raise ImportError("the 'rrt' planner needs OMPL: pip install 'ditree[ompl]'") from exc
-        import ompl
-
         cfg = self.cfg
-        ou.setLogLevel(ou.LOG_NONE)  # re-seeding in one process logs a harmless error
-        ou.RNG.setSeed(int(seed) + 1)  # OMPL ignores seed 0
-        ou.setLogLevel(ou.LOG_ERROR)
-        pyrng = random.Random(int(seed) + 1)
-        hooks = scalar_hooks(problem)
-        n, m = problem.state_dim, problem.action_dim
-        dt = problem.dt
-        lo, hi = state_bounds(problem, hooks.angle_dims, seed)
-        layout = _Layout(ob, cfg, n, hooks.angle_dims, lo, hi)
-        space = layout.space
 
-        cspace = oc.RealVectorControlSpace(space, m)
-        cb = ob.RealVectorBounds(m)
-        for i in range(m):
-            cb.setLow(i, float(problem.action_low[i]))
-            cb.setHigh(i, float(problem.action_high[i]))
-        cspace.setBounds(cb)
-        ss = oc.SimpleSetup(cspace)
-        si = ss.getSpaceInformation()
+        def make(oc, si):
+            planner = oc.RRT(si)
+            planner.setGoalBias(cfg.goal_bias)
+            planner.setIntermediateStates(cfg.intermediate_states)
+            return planner
 
-        step, collides = hooks.step, hooks.collides
-        read, write = layout.read, layout.write
-        calls = [0]
-        rng_m = range(m)
-
-        def propagate(start, control, duration, result):
-            calls[0] += 1
-            write(result, step(read(start), [control[i] for i in rng_m]))
-
-        def is_valid(state):
-            return not collides(read(state))
-
-        ss.setStatePropagator(propagate)
-        ss.setStateValidityChecker(is_valid)
-        si.setPropagationStepSize(dt)
-        si.setMinMaxControlDuration(cfg.min_steps, cfg.max_steps)
-
-        start = space.allocState()
-        write(start, problem.start.tolist())
-        ss.setStartState(start)
-        goal = _make_goal(ob, si, problem, layout, lo, hi, pyrng)
-        ss.setGoal(goal)
-        planner = oc.RRT(si)
-        planner.setGoalBias(cfg.goal_bias)
-        planner.setIntermediateStates(cfg.intermediate_states)
-        ss.setPlanner(planner)
-        ss.setup()
-
-        remaining = budget_s - (time.perf_counter() - t0)
-        status = ss.solve(remaining) if remaining > 0 else None
-        elapsed = time.perf_counter() - t0
-        solved = status is not None and ss.haveExactSolutionPath()
-
-        pd = ob.PlannerData(si)
-        ss.getPlannerData(pd)
-        tree = _tree_edges(pd, read)
-        common = dict(iterations=max(pd.numVertices() - 1, 0), tree_size=pd.numVertices(),
-                      params=params_dict(cfg), tree=tree,
-                      implementation=f"ompl-{ompl.__version__ if hasattr(ompl, '__version__') else '2.0.1'}"
-                                     f" control.RRT ({cfg.state_space}, {hooks.implementation})")
-        common["extra"] = {"propagation_steps": calls[0],
-                           "status": status.asString() if status is not None else "no time"}
-        if not solved:
-            return PlanResult.failure(problem, **common)
-        path = ss.getSolutionPath()
-        controls = [[c[i] for i in range(m)] for c in path.getControls()]
-        steps = [int(round(d / dt)) for d in path.getControlDurations()]
-        actions = np.repeat(np.asarray(controls, dtype=np.float64).reshape(-1, m), steps, axis=0)
-        return finish_path(problem, actions, elapsed, common)
+        return solve_with_ompl(problem, budget_s, seed, cfg, make, "control.RRT")
 
 
-def finish_path(problem: PlanningProblem, actions: np.ndarray, elapsed: float, common: dict) -> PlanResult:
-    """Re-simulate ``actions`` from the start, cut at the first goal state, and verify the path."""
-    states = problem.propagate(problem.start[None], actions[None])[0]
-    hit = np.flatnonzero(problem.goal_reached(states[1:]))
-    if len(hit):
-        actions = actions[:hit[0] + 1]
-        states = states[:hit[0] + 2]
-    ok = len(hit) > 0 and bool(problem.is_valid(states).all())
-    if not ok:
-        common["extra"]["resimulation_failed"] = True
+def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, make_planner,
+                    label: str, stop_at_first_goal_hit: bool = False) -> PlanResult:
+    """Run an OMPL control planner on ``problem`` with the robot's scalar hooks.
+
+    Args:
+        cfg: needs ``min_steps``, ``max_steps``, ``state_space``, ``heading_weight`` and
+            ``other_weight`` (see :class:`OMPLRRTConfig`); stored with the result.
+        make_planner: ``make_planner(oc, si) -> planner`` builds and configures the planner.
+        label: the planner's name in ``implementation``.
+        stop_at_first_goal_hit: also stop as soon as a state inside the goal is tested (for
+            anytime planners such as SST, which keep improving after their first solution).
+    """
+    t0 = time.perf_counter()
+    try:
+        from ompl import base as ob
+        from ompl import control as oc
+        from ompl import util as ou
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("OMPL planners need OMPL: pip install 'ditree[ompl]'") from exc
+    import ompl
+
+    ou.setLogLevel(ou.LOG_NONE)  # re-seeding in one process logs a harmless error
+    ou.RNG.setSeed(int(seed) + 1)  # OMPL ignores seed 0
+    ou.setLogLevel(ou.LOG_ERROR)
+    pyrng = random.Random(int(seed) + 1)
+    hooks = scalar_hooks(problem)
+    n, m = problem.state_dim, problem.action_dim
+    dt = problem.dt
+    lo, hi = state_bounds(problem, hooks.angle_dims, seed)
+    layout = _Layout(ob, cfg, n, hooks.angle_dims, lo, hi)
+    space = layout.space
+
+    cspace = oc.RealVectorControlSpace(space, m)
+    cb = ob.RealVectorBounds(m)
+    for i in range(m):
+        cb.setLow(i, float(problem.action_low[i]))
+        cb.setHigh(i, float(problem.action_high[i]))
+    cspace.setBounds(cb)
+    ss = oc.SimpleSetup(cspace)
+    si = ss.getSpaceInformation()
+
+    step, collides = hooks.step, hooks.collides
+    read, write = layout.read, layout.write
+    calls = [0]
+    rng_m = range(m)
+
+    def propagate(start, control, duration, result):
+        calls[0] += 1
+        write(result, step(read(start), [control[i] for i in rng_m]))
+
+    def is_valid(state):
+        return not collides(read(state))
+
+    ss.setStatePropagator(propagate)
+    ss.setStateValidityChecker(is_valid)
+    si.setPropagationStepSize(dt)
+    si.setMinMaxControlDuration(cfg.min_steps, cfg.max_steps)
+
+    start = space.allocState()
+    write(start, problem.start.tolist())
+    ss.setStartState(start)
+    goal = _make_goal(ob, si, problem, layout, lo, hi, pyrng, t0)
+    ss.setGoal(goal)
+    ss.setPlanner(make_planner(oc, si))
+    ss.setup()
+
+    remaining = budget_s - (time.perf_counter() - t0)
+    status = None
+    if remaining > 0:
+        ptc = ob.timedPlannerTerminationCondition(remaining)
+        if stop_at_first_goal_hit:
+            ptc = ob.plannerOrTerminationCondition(
+                ptc, ob.PlannerTerminationCondition(lambda: goal.first_hit is not None))
+        status = ss.solve(ptc)
+    elapsed = time.perf_counter() - t0
+    solved = status is not None and ss.haveExactSolutionPath()
+    if solved and stop_at_first_goal_hit and goal.first_hit is not None:
+        elapsed = goal.first_hit
+
+    pd = ob.PlannerData(si)
+    ss.getPlannerData(pd)
+    version = getattr(ompl, "__version__", None) or _installed_version()
+    common = dict(iterations=max(pd.numVertices() - 1, 0), tree_size=pd.numVertices(),
+                  params=params_dict(cfg), tree=_tree_edges(pd, read),
+                  implementation=f"ompl-{version} {label} ({cfg.state_space}, {hooks.implementation})")
+    common["extra"] = {"propagation_steps": calls[0],
+                       "status": status.asString() if status is not None else "no time"}
+    if not solved:
         return PlanResult.failure(problem, **common)
-    return PlanResult(True, states, actions, time_to_solution_s=elapsed, **common)
+    path = ss.getSolutionPath()
+    controls = [[c[i] for i in rng_m] for c in path.getControls()]
+    steps = [int(round(d / dt)) for d in path.getControlDurations()]
+    actions = np.repeat(np.asarray(controls, dtype=np.float64).reshape(-1, m), steps, axis=0)
+    return finish_path(problem, actions, elapsed, common)
+
+
+def _installed_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("ompl")
+    except PackageNotFoundError:  # pragma: no cover
+        return "unknown"
 
 
 class _Layout:
@@ -308,23 +329,31 @@ class _Layout:
         self.space, self.read, self.write, self.weights = space, read, write, w
 
 
-def _make_goal(ob, si, problem: PlanningProblem, layout: _Layout, lo, hi, pyrng: random.Random):
-    """An (x, y) disc goal region that OMPL can also sample from (so that goal_bias acts)."""
+def _make_goal(ob, si, problem: PlanningProblem, layout: _Layout, lo, hi, pyrng: random.Random,
+               t0: float):
+    """An (x, y) disc goal region that OMPL can also sample from (so that goal_bias acts).
+
+    ``first_hit`` records the time (since ``t0``) of the first tested state inside the goal.
+    """
     gx, gy = float(problem.goal[0]), float(problem.goal[1])
     r = float(problem.goal_tolerance)
     n = problem.state_dim
     read, write = layout.read, layout.write
     lo_l, hi_l = [float(x) for x in lo], [float(x) for x in hi]
+    thr = r * (1.0 - 1e-9)  # strictly inside, like problem.goal_reached
 
     class DiscGoal(ob.GoalSampleableRegion):
         def __init__(self):
             super().__init__(si)
-            # strictly inside, like problem.goal_reached
-            self.setThreshold(r * (1.0 - 1e-9))
+            self.setThreshold(thr)
+            self.first_hit = None
 
         def distanceGoal(self, st):
             v = read(st)
-            return math.hypot(v[0] - gx, v[1] - gy)
+            d = math.hypot(v[0] - gx, v[1] - gy)
+            if d < thr and self.first_hit is None:
+                self.first_hit = time.perf_counter() - t0
+            return d
 
         def sampleGoal(self, st):
             rho = 0.999 * r * math.sqrt(pyrng.random())

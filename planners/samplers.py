@@ -1,0 +1,48 @@
+"""Action samplers for the tree backbone (:class:`planners.tree.ActionSampler`).
+
+:class:`UniformSampler` draws actions uniformly from the robot's action box and holds each for
+``hold`` env steps. The car's actions are rates (throttle rate, steering rate), so a fresh random
+action every step (``hold=1``) makes throttle and steering a random walk that barely leaves zero
+within an edge; holding one action for the whole edge drives them to their limits and gives
+longer, more varied edges (measured in docs/planners.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+
+@dataclass
+class UniformSampler:
+    """Piecewise-constant uniform random actions.
+
+    Attributes:
+        horizon: edge length in env steps (the longest, when ``min_steps`` is set).
+        hold: env steps each random action is held (1 = a new action every step).
+        min_steps: if set, each edge's length is drawn uniformly from ``min_steps..horizon``
+            (OMPL-style random control durations); otherwise every edge is ``horizon`` long.
+    """
+
+    horizon: int = 64
+    hold: int = 64
+    min_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or self.hold < 1:
+            raise ValueError("horizon and hold must be >= 1")
+        if self.min_steps is not None and not 1 <= self.min_steps <= self.horizon:
+            raise ValueError("min_steps must be in [1, horizon]")
+
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray,
+               rng: np.random.Generator, context=None):
+        K = len(states)
+        pieces = -(-self.horizon // self.hold)
+        u = rng.uniform(problem.action_low, problem.action_high, (K, pieces, problem.action_dim))
+        actions = np.repeat(u, self.hold, axis=1)[:, :self.horizon]
+        if self.min_steps is None:
+            return actions
+        return actions, rng.integers(self.min_steps, self.horizon + 1, K)

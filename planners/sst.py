@@ -1,0 +1,177 @@
+"""sst: Stable Sparse RRT (Li, Littlefield and Bekris, IJRR 2016).
+
+OMPL's ``control.SST`` is used where the installed OMPL can construct it (OMPL 2.0.1's Python
+bindings define no constructor for it, so on that version this module's own SST runs); each
+result's ``implementation`` says which one ran.
+
+The project's own SST is the RRT backbone of :mod:`planners.tree` with SST's two rules:
+
+* **selection (BestNear)**: among the active nodes within ``selection_radius`` (δ_BN) of the
+  random target, expand the one with the lowest path cost; when there is none, the nearest
+  active node;
+* **pruning with witnesses**: a new node is kept only if it is the cheapest node near its
+  witness. The witness is the nearest witness point within ``pruning_radius`` (δ_s) of the new
+  node, or the new node's own state when there is none. A kept node replaces the witness's
+  previous representative, which becomes inactive (never selected again) and is deleted with any
+  chain of inactive ancestors that are left without children.
+
+Expansion is Monte-Carlo propagation, as in the paper: one uniformly random action held for a
+random duration of ``min_steps..max_steps`` env steps. Every step of the edge is collision- and
+goal-checked (the backbone's rule); SST keeps no partial edges. The cost is the path's planar
+length. By default the search stops at the first solution (the comparison point of the benchmark);
+``anytime=True`` keeps improving it until the budget ends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+from .base import PlanResult, param
+from .nn import NearestNeighbors
+from .samplers import UniformSampler
+from .tree import BackboneConfig, RRTBackbone, Tree
+
+
+@dataclass
+class SSTConfig(BackboneConfig):
+    """Backbone tunables plus SST's radii, durations and stopping rule."""
+
+    selection_radius: float = param(0.5, "δ_BN [metric units, m for the planar metric]: the "
+                                          "best-cost node within this radius of the target is "
+                                          "expanded (0 = plain nearest, i.e. RRT)")
+    pruning_radius: float = param(0.1, "δ_s: one witness (and one active node) per ball of this "
+                                       "radius; larger = sparser tree")
+    min_steps: int = param(8, "shortest Monte-Carlo edge in env steps")
+    max_steps: int = param(64, "longest Monte-Carlo edge in env steps")
+    anytime: bool = param(False, "keep improving the first solution until the budget ends "
+                                 "(False: stop at the first solution)")
+    implementation: str = param("auto", "'auto': OMPL's control.SST when the installed OMPL can "
+                                        "construct it, else the project's; 'ditree': always the "
+                                        "project's")
+
+
+class SSTBackbone(RRTBackbone):
+    """The RRT backbone with SST's BestNear selection and witness pruning."""
+
+    def __init__(self, cfg: SSTConfig):
+        sampler = UniformSampler(cfg.max_steps, cfg.max_steps, cfg.min_steps)
+        super().__init__(sampler, cfg, implementation="ditree SST (numpy)")
+
+    def reset(self, problem: PlanningProblem, tree: Tree) -> None:
+        super().reset(problem, tree)
+        self.witnesses = NearestNeighbors(self.nn.dim)
+        self.rep: list[int] = []          # witness -> its representative node (or -1)
+        root = self.features(tree.states[:1])
+        self.witnesses.add(root)
+        self.rep.append(0)
+
+    def select(self, target_features: np.ndarray) -> np.ndarray:
+        r = self.cfg.selection_radius
+        ids, _ = self.nn.nearest(target_features)
+        if r <= 0:
+            return ids
+        cost = self.tree.cost
+        for k, near in enumerate(self.nn.within_many(target_features, r)):
+            if len(near):
+                ids[k] = near[np.argmin(cost[near])]
+        return ids
+
+    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, goal: bool) -> int:
+        tree = self.tree
+        if not self.nn.alive(parent):
+            return -1  # deactivated earlier in this batch
+        end = edge_states[-1]
+        f = self.features(end[None])
+        cost = tree.cost[parent] + self.edge_cost(edge_states, parent)
+        w, d = self.witnesses.nearest(f)
+        if d[0] > self.cfg.pruning_radius:
+            w = int(self.witnesses.add(f)[0])
+            self.rep.append(-1)
+        else:
+            w = int(w[0])
+        old = self.rep[w]
+        if old >= 0 and cost >= tree.cost[old]:
+            return -1
+        i = tree.add(end, parent, actions, edge_states, cost)
+        self.nn.add(f)
+        self.rep[w] = i
+        if old >= 0:
+            self._deactivate(old)
+        return i
+
+    def _deactivate(self, node: int) -> None:
+        """Make a dominated node inactive and delete it and its inactive ancestors once leaves."""
+        tree = self.tree
+        self.nn.remove(node)   # inactive: never selected again
+        while node > 0 and tree.children[node] == 0 and not self.nn.alive(node):
+            parent = int(tree.parent[node])
+            tree.remove(node)
+            node = parent
+
+    def stop_on_goal(self) -> bool:
+        return not self.cfg.anytime
+
+
+def ompl_sst_available() -> bool:
+    """Whether the installed OMPL's Python bindings can construct ``control.SST``."""
+    try:
+        from ompl import base as ob
+        from ompl import control as oc
+    except ImportError:
+        return False
+    space = ob.RealVectorStateSpace(1)
+    space.setBounds(0.0, 1.0)
+    cspace = oc.RealVectorControlSpace(space, 1)
+    b = ob.RealVectorBounds(1)
+    b.setLow(-1.0)
+    b.setHigh(1.0)
+    cspace.setBounds(b)
+    si = oc.SpaceInformation(space, cspace)
+    try:
+        oc.SST(si)
+    except TypeError:
+        return False
+    return True
+
+
+class SST:
+    """Stable Sparse RRT: OMPL's where constructible, else the project's (see the module doc)."""
+
+    name = "sst"
+
+    def __init__(self, **params):
+        self.cfg = SSTConfig(**params)
+        if self.cfg.implementation not in ("auto", "ditree"):
+            raise ValueError(f"implementation must be 'auto' or 'ditree', got {self.cfg.implementation!r}")
+        if not 1 <= self.cfg.min_steps <= self.cfg.max_steps:
+            raise ValueError("need 1 <= min_steps <= max_steps")
+
+    def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        if self.cfg.implementation == "auto" and ompl_sst_available():
+            return self._plan_ompl(problem, budget_s, seed)
+        return SSTBackbone(self.cfg).run(problem, budget_s, seed)
+
+    def _plan_ompl(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        """OMPL's SST with the OMPL RRT baseline's state space, propagator and goal."""
+        from .ompl_rrt import OMPLRRTConfig, solve_with_ompl
+
+        cfg = self.cfg
+        space_cfg = OMPLRRTConfig(min_steps=cfg.min_steps, max_steps=cfg.max_steps,
+                                  goal_bias=cfg.goal_bias)
+
+        def make(oc, si):
+            planner = oc.SST(si)
+            planner.setGoalBias(cfg.goal_bias)
+            planner.setSelectionRadius(cfg.selection_radius)
+            planner.setPruningRadius(cfg.pruning_radius)
+            return planner
+
+        res = solve_with_ompl(problem, budget_s, seed, space_cfg, make, "control.SST",
+                              stop_at_first_goal_hit=not cfg.anytime)
+        res.params = {**res.params, **{k: getattr(cfg, k) for k in
+                                       ("selection_radius", "pruning_radius", "anytime")}}
+        return res

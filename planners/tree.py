@@ -1,0 +1,352 @@
+"""The project's kinodynamic tree-search backbone: RRT with a pluggable action sampler.
+
+One iteration of :class:`RRTBackbone` expands ``batch_size`` nodes at once:
+
+1. draw ``batch_size`` target states: the goal (with probability ``goal_bias``) or a state with a
+   position uniform over the map rectangle;
+2. select the node to expand for each target (RRT: the nearest node in the planar metric, or in
+   a metric that also weighs the heading);
+3. ask the :class:`ActionSampler` for one action sequence per selected node (uniform random
+   actions, or DiTree's learned policy);
+4. propagate every edge in one batched ``problem.propagate`` call;
+5. check every state of every edge with ``problem.is_valid`` and ``problem.goal_reached``: an edge
+   that reaches the goal before any invalid state is cut at its first goal state and ends the
+   search; an edge with an invalid state is dropped, or cut before it when
+   ``keep_valid_prefix`` is set; a valid edge adds its end state as a new node.
+
+The budget is a :class:`~planners.base.Deadline`, checked before each phase of an iteration (the
+sampler also gets it, for samplers that take long). Time is split by phase with a
+:class:`~planners.base.PhaseTimer`. The path is rebuilt by following parent links, and the
+concatenated actions are re-simulated from the start (:func:`finish_path`), so the states returned
+are exactly what ``problem.propagate`` gives and carry no duplicated edge-boundary states.
+
+The backbone uses only the :class:`~ditree_envs.problem.PlanningProblem` interface, so it works for
+any robot. :class:`~planners.sst.SST` is this backbone with another node selection and insertion
+rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
+from .nn import NearestNeighbors
+
+
+# --- the tree ---------------------------------------------------------------------------------
+class Tree:
+    """Search-tree nodes: state, parent, cost, and the edge (actions, optionally states) into it.
+
+    Node 0 is the root (the start state). Removed nodes (SST pruning) keep their id but lose their
+    edge data; ``alive`` tells them apart.
+    """
+
+    def __init__(self, root: np.ndarray, action_dim: int, store_edge_states: bool = False):
+        n = len(root)
+        self.state_dim, self.action_dim = n, int(action_dim)
+        self.store_edge_states = bool(store_edge_states)
+        cap = 1024
+        self.states = np.empty((cap, n))
+        self.parent = np.full(cap, -1, dtype=np.intp)
+        self.cost = np.zeros(cap)
+        self.children = np.zeros(cap, dtype=np.intp)
+        self.alive = np.zeros(cap, dtype=bool)
+        self.edge_actions: list[np.ndarray | None] = []
+        self.edge_states: list[np.ndarray | None] = []
+        self.count = 0     # nodes ever added (ids 0..count-1)
+        self.n_alive = 0
+        self.add(np.asarray(root, dtype=np.float64), -1, np.zeros((0, self.action_dim)), None, 0.0)
+
+    def __len__(self) -> int:
+        return self.n_alive
+
+    def add(self, state: np.ndarray, parent: int, actions: np.ndarray,
+            edge_states: np.ndarray | None, cost: float) -> int:
+        """Append a node reached from ``parent`` by ``actions``; returns its id."""
+        i = self.count
+        if i == len(self.states):
+            self._grow()
+        self.states[i] = state
+        self.parent[i] = parent
+        self.cost[i] = cost
+        self.alive[i] = True
+        if parent >= 0:
+            self.children[parent] += 1
+        self.edge_actions.append(actions)
+        self.edge_states.append(edge_states if self.store_edge_states else None)
+        self.count += 1
+        self.n_alive += 1
+        return i
+
+    def remove(self, i: int) -> None:
+        """Delete a leaf node (SST pruning); its id stays, its edge data is dropped."""
+        if self.children[i] or not self.alive[i] or i == 0:
+            raise ValueError(f"node {i} is not a removable leaf")
+        self.alive[i] = False
+        self.children[self.parent[i]] -= 1
+        self.edge_actions[i] = None
+        self.edge_states[i] = None
+        self.n_alive -= 1
+
+    def _grow(self) -> None:
+        cap = 2 * len(self.states)
+        for name in ("states", "parent", "cost", "children", "alive"):
+            old = getattr(self, name)
+            new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
+            new[:len(old)] = old
+            if name == "parent":
+                new[len(old):] = -1
+            elif name in ("children", "alive", "cost"):
+                new[len(old):] = 0
+            setattr(self, name, new)
+
+    def path_nodes(self, i: int) -> list[int]:
+        """Node ids from the root to ``i``."""
+        out = []
+        while i >= 0:
+            out.append(int(i))
+            i = self.parent[i]
+        return out[::-1]
+
+    def path_actions(self, i: int) -> np.ndarray:
+        """The actions from the root to node ``i``, one per env step, ``[T, m]``."""
+        parts = [self.edge_actions[j] for j in self.path_nodes(i)[1:]]
+        if not parts:
+            return np.zeros((0, self.action_dim))
+        return np.concatenate(parts, axis=0)
+
+    def planar_edges(self, position) -> np.ndarray:
+        """``[E, 2, 2]`` (parent xy, child xy) of the live edges, for plots."""
+        ids = np.flatnonzero(self.alive[:self.count])
+        ids = ids[self.parent[ids] >= 0]
+        xy = position(self.states[:self.count])
+        return np.stack([xy[self.parent[ids]], xy[ids]], axis=1)
+
+
+# --- the sampler protocol ---------------------------------------------------------------------
+@dataclass
+class SampleContext:
+    """What a sampler may use beyond the states and targets.
+
+    Attributes:
+        tree: the search tree (e.g. a node's incoming edge, for a policy's state history).
+        nodes: the ids of the nodes being expanded, one per row.
+        deadline: the planning budget, for samplers that take long.
+    """
+
+    tree: Tree
+    nodes: np.ndarray
+    deadline: Deadline
+
+
+@runtime_checkable
+class ActionSampler(Protocol):
+    """Proposes action sequences for tree expansions."""
+
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray,
+               rng: np.random.Generator, context: SampleContext | None = None):
+        """``states[K, n]`` to expand towards ``targets[K, n]`` -> ``actions[K, T, m]``.
+
+        May instead return ``(actions[K, T, m], lengths[K])`` to give each row its own edge
+        length (the first ``lengths[k]`` steps of row ``k`` are used).
+        """
+
+
+# --- the metric -------------------------------------------------------------------------------
+def metric_features(problem: PlanningProblem, states: np.ndarray, heading_weight: float = 0.0) -> np.ndarray:
+    """Features whose Euclidean distance is the planner's metric: the planar position, plus
+    ``heading_weight * (cos, sin)`` of the heading when the weight is positive and the robot
+    has a heading."""
+    xy = problem.robot.position(states)
+    heading = getattr(problem.robot, "heading", None)
+    if heading_weight <= 0 or heading is None:
+        return np.ascontiguousarray(xy, dtype=np.float64)
+    h = heading(states)
+    return np.concatenate([xy, heading_weight * np.stack([np.cos(h), np.sin(h)], axis=-1)], axis=-1)
+
+
+# --- the backbone -----------------------------------------------------------------------------
+@dataclass
+class BackboneConfig:
+    """Tunables shared by the tree planners built on :class:`RRTBackbone`."""
+
+    goal_bias: float = param(0.15, "probability that an expansion target is the goal instead of "
+                                   "a uniform state (the reference implementation's value)")
+    batch_size: int = param(8, "expansions per iteration, propagated and checked in one batched "
+                               "call (larger = less Python overhead, staler tree within a batch)")
+    keep_valid_prefix: bool = param(False, "on a collision keep the edge up to the last valid "
+                                           "state instead of dropping it")
+    min_prefix_steps: int = param(8, "shortest valid prefix worth keeping as a node")
+    heading_weight: float = param(0.0, "metric weight of the heading's (cos, sin) next to the "
+                                       "position [m]; 0 = planar (x, y) as in the paper")
+    store_edge_states: bool = param(False, "keep every edge's states in the tree (for samplers "
+                                           "that read a node's history; costs memory)")
+
+
+def finish_path(problem: PlanningProblem, actions: np.ndarray, elapsed: float, common: dict) -> PlanResult:
+    """Re-simulate ``actions`` from the start, cut at the first goal state, and verify the path.
+
+    The states returned are exactly ``problem.propagate(start, actions)``; a path that is invalid
+    or misses the goal on re-simulation is reported as a failure (``extra["resimulation_failed"]``).
+    """
+    states = problem.propagate(problem.start[None], np.asarray(actions, dtype=np.float64)[None])[0]
+    hit = np.flatnonzero(problem.goal_reached(states[1:]))
+    if len(hit):
+        actions = actions[:hit[0] + 1]
+        states = states[:hit[0] + 2]
+    ok = len(hit) > 0 and bool(problem.is_valid(states).all())
+    common.setdefault("extra", {})
+    if not ok:
+        common["extra"]["resimulation_failed"] = True
+        return PlanResult.failure(problem, **common)
+    return PlanResult(True, states, np.asarray(actions, dtype=np.float64), time_to_solution_s=elapsed,
+                      **common)
+
+
+def first_true(mask: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """Per row, the index of the first True among the first ``limit[k]`` entries (else ``limit``)."""
+    K, T = mask.shape
+    m = mask & (np.arange(T)[None, :] < limit[:, None])
+    idx = np.argmax(m, axis=1)
+    return np.where(m[np.arange(K), idx], idx, limit)
+
+
+class RRTBackbone:
+    """Kinodynamic RRT over a :class:`PlanningProblem` with a pluggable :class:`ActionSampler`.
+
+    Subclasses change :meth:`select` (which node to expand) and :meth:`insert` (whether and how a
+    new edge enters the tree); SST does both.
+
+    Args:
+        sampler: proposes the action sequences.
+        cfg: a :class:`BackboneConfig` (or a subclass with more tunables).
+        implementation: the label stored in each result.
+    """
+
+    name = "tree"
+
+    def __init__(self, sampler: ActionSampler, cfg: BackboneConfig,
+                 implementation: str = "ditree RRT (numpy)"):
+        if cfg.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {cfg.batch_size}")
+        if not 0.0 <= cfg.goal_bias <= 1.0:
+            raise ValueError(f"goal_bias must be in [0, 1], got {cfg.goal_bias}")
+        self.sampler = sampler
+        self.cfg = cfg
+        self.implementation = implementation
+
+    # --- hooks for subclasses -------------------------------------------------------------
+    def reset(self, problem: PlanningProblem, tree: Tree) -> None:
+        """Start a new search: the nearest-neighbour index over the tree's nodes."""
+        self.problem = problem
+        self.tree = tree
+        self.nn = NearestNeighbors(self.features(tree.states[:1]).shape[1])
+        self.nn.add(self.features(tree.states[:1]))
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        return metric_features(self.problem, states, self.cfg.heading_weight)
+
+    def select(self, target_features: np.ndarray) -> np.ndarray:
+        """Node ids to expand, one per target: the nearest node (RRT)."""
+        ids, _ = self.nn.nearest(target_features)
+        return ids
+
+    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, goal: bool) -> int:
+        """Add the edge's end state as a node (RRT always does); returns its id or -1."""
+        end = edge_states[-1]
+        cost = self.tree.cost[parent] + self.edge_cost(edge_states, parent)
+        i = self.tree.add(end, parent, actions, edge_states, cost)
+        self.nn.add(self.features(end[None]))
+        return i
+
+    def edge_cost(self, edge_states: np.ndarray, parent: int) -> float:
+        """The planar length of an edge (the path-length metric of the benchmark)."""
+        xy = self.problem.robot.position(np.vstack([self.tree.states[parent][None], edge_states]))
+        return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+    def stop_on_goal(self) -> bool:
+        """Whether the first goal hit ends the search (RRT: yes)."""
+        return True
+
+    # --- the search -----------------------------------------------------------------------
+    def sample_targets(self, rng: np.random.Generator, k: int) -> np.ndarray:
+        problem = self.problem
+        targets = problem.sample_states(rng, k)
+        to_goal = rng.random(k) < self.cfg.goal_bias
+        if to_goal.any():
+            goal_xy = np.tile(problem.goal, (int(to_goal.sum()), 1))
+            targets[to_goal] = problem.robot.sample_states(rng, goal_xy)
+        return targets
+
+    def run(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        deadline = Deadline(budget_s)
+        rng = np.random.default_rng(seed)
+        cfg = self.cfg
+        timer = PhaseTimer()
+        tree = Tree(problem.start, problem.action_dim, cfg.store_edge_states)
+        self.reset(problem, tree)
+        K = cfg.batch_size
+        iterations = 0
+        best = -1          # the best goal node found so far
+        found_at = float("nan")
+        while not deadline.expired():
+            with timer("sampling"):
+                targets = self.sample_targets(rng, K)
+            with timer("nearest_neighbour"):
+                nodes = self.select(self.features(targets))
+            starts = tree.states[nodes]
+            with timer("sampling"):
+                out = self.sampler.sample(problem, starts, targets, rng, SampleContext(tree, nodes, deadline))
+            actions, lengths = out if isinstance(out, tuple) else (out, None)
+            actions = np.asarray(actions, dtype=np.float64)
+            T = actions.shape[1]
+            lengths = np.full(K, T, dtype=np.intp) if lengths is None else np.asarray(lengths, dtype=np.intp)
+            if deadline.expired():
+                break
+            with timer("propagation"):
+                traj = problem.propagate(starts, actions)
+            if deadline.expired():
+                break
+            with timer("collision"):
+                edge = traj[:, 1:]
+                first_bad = first_true(~problem.is_valid(edge), lengths)
+                first_goal = first_true(problem.goal_reached(edge), lengths)
+            iterations += K
+            done = False
+            for k in range(K):
+                fb, fg = int(first_bad[k]), int(first_goal[k])
+                goal = fg < fb
+                if goal:
+                    L = fg + 1
+                elif fb == lengths[k]:
+                    L = int(lengths[k])
+                elif cfg.keep_valid_prefix and fb >= cfg.min_prefix_steps:
+                    L = fb
+                else:
+                    continue
+                with timer("nearest_neighbour"):
+                    i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(), goal)
+                if goal and i >= 0 and (best < 0 or tree.cost[i] < tree.cost[best]):
+                    if best < 0:
+                        found_at = deadline.elapsed()
+                    best = i
+                    if self.stop_on_goal():
+                        done = True
+                        break
+            if done:
+                break
+
+        common: dict[str, Any] = dict(
+            iterations=iterations, tree_size=len(tree), time_split=dict(timer.totals),
+            params=params_dict(cfg), implementation=self.implementation,
+            tree=tree.planar_edges(problem.robot.position),
+            extra={"nodes_added": tree.count, "nn_rebuilds": self.nn.rebuilds})
+        if best < 0:
+            return PlanResult.failure(problem, **common)
+        common["extra"]["solution_cost"] = float(tree.cost[best])
+        return finish_path(problem, tree.path_actions(best), found_at, common)
