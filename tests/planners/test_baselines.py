@@ -1,0 +1,194 @@
+"""The baselines rrt, sst and rrt-uniform: statistical success on a tiny open map, paths that
+re-simulate exactly, budgets that hold, and the backbone's extension points."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from ditree_envs.car.robot import CAR
+from ditree_envs.maze import Maze
+from ditree_envs.problem import PlanningProblem
+from planners import PlanResult, make_planner, planner_names
+from planners.base import PHASES
+from planners.samplers import UniformSampler
+from planners.tree import BackboneConfig, RRTBackbone
+
+pytest.importorskip("ompl")
+
+SEEDS = range(12)
+BUDGET = 1.0
+
+
+def _problem(grid, start_cell, goal_cell, heading=0.0) -> PlanningProblem:
+    maze = Maze.load(grid, cell_size=1.0, name="tiny")
+    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world(start_cell), heading),
+                           maze.cell_to_world(goal_cell), CAR.goal_tolerance, name="tiny")
+
+
+OPEN_5x5 = [[1, 1, 1, 1, 1],
+            [1, 0, 0, 0, 1],
+            [1, 0, 0, 0, 1],
+            [1, 0, 0, 0, 1],
+            [1, 1, 1, 1, 1]]
+
+
+@pytest.fixture(scope="module")
+def tiny() -> PlanningProblem:
+    return _problem(OPEN_5x5, (1, 1), (3, 3))
+
+
+def check_result(problem: PlanningProblem, res: PlanResult, budget: float) -> None:
+    """The fields every planner must fill, and a path the validator would accept."""
+    assert isinstance(res, PlanResult)
+    assert res.implementation
+    assert isinstance(res.params, dict) and res.params
+    assert set(res.time_split) <= set(PHASES)
+    assert res.tree_size >= 1 and res.iterations >= 0
+    if res.tree is not None:
+        assert res.tree.ndim == 3 and res.tree.shape[1:] == (2, 2)
+    if not res.success:
+        assert len(res.states) == 0 and len(res.actions) == 0
+        return
+    T = len(res.actions)
+    assert res.actions.shape == (T, problem.action_dim) and T >= 1
+    assert res.states.shape == (T + 1, problem.state_dim)
+    assert 0.0 < res.time_to_solution_s <= budget + 0.1
+    np.testing.assert_array_equal(res.states[0], problem.start)
+    sim = problem.propagate(problem.start[None], res.actions[None])[0]
+    np.testing.assert_allclose(sim, res.states, rtol=0, atol=1e-9)
+    assert problem.is_valid(sim).all()
+    assert problem.goal_reached(sim[-1:])[0]
+    assert not problem.goal_reached(sim[:-1]).any()  # cut at the first goal state
+    assert np.all(res.actions >= problem.action_low) and np.all(res.actions <= problem.action_high)
+
+
+@pytest.mark.parametrize("name", ["rrt", "sst", "rrt-uniform"])
+def test_solves_tiny_open_map_in_90_percent_of_seeds(tiny, name):
+    wins = 0
+    for seed in SEEDS:
+        res = make_planner(name).plan(tiny, BUDGET, seed)
+        check_result(tiny, res, BUDGET)
+        wins += res.success
+    assert wins >= 0.9 * len(SEEDS), f"{name}: {wins}/{len(SEEDS)}"
+
+
+@pytest.mark.parametrize("name", ["rrt", "sst", "rrt-uniform"])
+def test_same_seed_same_path(tiny, name):
+    a = make_planner(name).plan(tiny, BUDGET, 3)
+    b = make_planner(name).plan(tiny, BUDGET, 3)
+    assert a.success and b.success
+    np.testing.assert_array_equal(a.actions, b.actions)
+
+
+@pytest.mark.parametrize("name", ["rrt", "sst", "rrt-uniform"])
+def test_unreachable_goal_fails_within_budget(name):
+    walled = [[1, 1, 1, 1, 1, 1, 1],
+              [1, 0, 0, 1, 0, 1, 1],
+              [1, 0, 0, 1, 1, 1, 1],
+              [1, 1, 1, 1, 1, 1, 1]]
+    problem = _problem(walled, (1, 1), (1, 4))
+    t0 = time.perf_counter()
+    res = make_planner(name).plan(problem, 0.5, 0)
+    assert time.perf_counter() - t0 < 0.5 + 0.5
+    assert not res.success and np.isnan(res.time_to_solution_s)
+    check_result(problem, res, 0.5)
+
+
+def test_registry_and_implementations(tiny):
+    assert {"rrt", "sst", "rrt-uniform"} <= set(planner_names())
+    assert "control.RRT" in make_planner("rrt").plan(tiny, BUDGET, 0).implementation
+    sst = make_planner("sst").plan(tiny, BUDGET, 0).implementation
+    assert "ditree SST" in sst or "control.SST" in sst
+    with pytest.raises(TypeError):
+        make_planner("rrt", no_such_parameter=1)
+
+
+def test_sst_prunes_and_anytime_improves(tiny):
+    first = make_planner("sst", implementation="ditree").plan(tiny, 1.0, 1)
+    best = make_planner("sst", implementation="ditree", anytime=True).plan(tiny, 1.0, 1)
+    assert first.success and best.success
+    assert first.extra["nodes_added"] >= first.tree_size
+    assert best.extra["nodes_added"] > best.tree_size          # dominated nodes were deleted
+    assert best.extra["solution_cost"] <= first.extra["solution_cost"] + 1e-9
+    assert best.time_to_solution_s == pytest.approx(first.time_to_solution_s, abs=0.3)
+
+
+def test_rrt_options(tiny):
+    for params in ({"state_space": "compound"}, {"intermediate_states": True},
+                   {"min_steps": 1, "max_steps": 16, "goal_bias": 0.2}):
+        res = make_planner("rrt", **params).plan(tiny, 2.0, 0)
+        assert res.success, params
+        check_result(tiny, res, 2.0)
+        assert res.params["state_space"] == params.get("state_space", "realvector")
+
+
+def test_ompl_runner_first_goal_hit_stop(tiny):
+    """The code path OMPL's SST takes (stop at the first goal hit), exercised with oc.RRT."""
+    from planners.ompl_rrt import OMPLRRTConfig, solve_with_ompl
+    res = solve_with_ompl(tiny, 2.0, 0, OMPLRRTConfig(), lambda oc, si: oc.RRT(si), "control.RRT",
+                          stop_at_first_goal_hit=True)
+    assert res.success
+    check_result(tiny, res, 2.0)
+
+
+class _CarWithoutHooks:
+    """The car, minus the scalar hooks: OMPL must fall back to batched calls."""
+
+    def __init__(self):
+        self._car = CAR
+        self.name = "car-batched"
+
+    def __getattr__(self, k):
+        if k in ("collides_scalar", "scalar_hooks"):
+            raise AttributeError(k)
+        return getattr(self._car, k)
+
+
+def test_robot_without_scalar_hooks_uses_batched_fallback():
+    robot = _CarWithoutHooks()
+    maze = Maze.load(OPEN_5x5, name="tiny")
+    problem = PlanningProblem(robot, maze, CAR.start_state(maze.cell_to_world((1, 1))),
+                              maze.cell_to_world((3, 3)), CAR.goal_tolerance)
+    res = make_planner("rrt").plan(problem, 3.0, 0)
+    assert res.success and "batched-B1" in res.implementation
+    check_result(problem, res, 3.0)
+
+
+class _ShortRandomSampler:
+    """A sampler returning per-row edge lengths, and checking the context it is given."""
+
+    def __init__(self):
+        self.inner = UniformSampler(horizon=32, hold=8)
+        self.calls = 0
+
+    def sample(self, problem, states, targets, rng, context=None):
+        assert context is not None and len(context.nodes) == len(states)
+        np.testing.assert_array_equal(context.tree.states[context.nodes], states)
+        assert targets.shape == states.shape
+        self.calls += 1
+        return self.inner.sample(problem, states, targets, rng), rng.integers(4, 33, len(states))
+
+
+@pytest.mark.parametrize("keep_prefix", [False, True])
+def test_backbone_with_custom_sampler(tiny, keep_prefix):
+    sampler = _ShortRandomSampler()
+    cfg = BackboneConfig(batch_size=4, keep_valid_prefix=keep_prefix, min_prefix_steps=4,
+                         heading_weight=0.3, store_edge_states=True)
+    res = RRTBackbone(sampler, cfg).run(tiny, 2.0, 0)
+    assert sampler.calls > 0 and res.success
+    check_result(tiny, res, 2.0)
+    assert res.params["keep_valid_prefix"] is keep_prefix
+
+
+def test_uniform_sampler_shapes_and_hold(tiny):
+    rng = np.random.default_rng(0)
+    s = np.tile(tiny.start, (5, 1))
+    a = UniformSampler(horizon=10, hold=4).sample(tiny, s, s, rng)
+    assert a.shape == (5, 10, 2)
+    assert (a[:, 0] == a[:, 3]).all() and (a[:, 4] == a[:, 7]).all() and (a[:, 8] == a[:, 9]).all()
+    assert (a >= tiny.action_low).all() and (a <= tiny.action_high).all()
+    a, n = UniformSampler(horizon=10, hold=10, min_steps=3).sample(tiny, s, s, rng)
+    assert a.shape == (5, 10, 2) and ((n >= 3) & (n <= 10)).all()
