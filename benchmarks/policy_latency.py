@@ -1,0 +1,90 @@
+"""Latency of one flow-policy call per inference backend, on one CPU thread.
+
+    python -m benchmarks.policy_latency [--checkpoint PATH] [--repeats N]
+
+Times ``FlowPolicy.predict_action`` end to end (features, network, un-normalisation, clipping)
+at batch 1, 16 and 64 for torch eager, TorchScript and ONNX Runtime, and prints the median
+milliseconds per call and per chunk. Uses the shipped checkpoint when there is one, else a
+randomly initialised network of the default size (the cost does not depend on the weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+BATCHES = (1, 16, 64)
+
+
+def _policy(checkpoint: str | None, backend: str):
+    from planners.learning.checkpoint import CheckpointError
+    from planners.learning.model import FlowNet, ModelConfig
+    from planners.learning.policy import FlowPolicy, Normalization
+    from planners.learning.sampler import default_checkpoint
+
+    try:
+        path = checkpoint or default_checkpoint("car")
+        return FlowPolicy.from_checkpoint(path, robot="car", backend=backend), str(path)
+    except CheckpointError:
+        if checkpoint:
+            raise
+    norm = Normalization(np.zeros(2), np.ones(2), np.zeros(3), np.ones(3), [-10, -2], [10, 2])
+    return FlowPolicy(FlowNet(ModelConfig()), norm, backend=backend), "random weights"
+
+
+def _observation(batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    return {"local_map": (rng.random((batch, 20, 20)) < 0.3).astype(np.float32),
+            "robot_obs": rng.normal(size=(batch, 3)), "prev_action": rng.normal(size=(batch, 2)),
+            "rel_goal": rng.normal(size=(batch, 2)) * 5}
+
+
+def measure(policy, batch: int, repeats: int) -> float:
+    """Median seconds per ``predict_action`` call at ``batch``."""
+    rng = np.random.default_rng(0)
+    obs = _observation(batch, rng)
+    for _ in range(5):
+        policy.predict_action(obs, rng=rng)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        policy.predict_action(obs, rng=rng)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--repeats", type=int, default=200)
+    p.add_argument("--backends", nargs="+", default=["torch", "torchscript", "onnxruntime"])
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    from planners.learning.model import parameter_count
+
+    print(f"torch {torch.__version__}, 1 thread; median of {args.repeats} calls")
+    header = "backend      " + "".join(f"  B={b:<3} ms/call  ms/chunk" for b in BATCHES)
+    rows = []
+    for backend in args.backends:
+        try:
+            policy, source = _policy(args.checkpoint, backend)
+        except ImportError as e:
+            print(f"{backend}: skipped ({e})")
+            continue
+        cells = []
+        for b in BATCHES:
+            t = measure(policy, b, args.repeats if b < 64 else max(20, args.repeats // 4))
+            cells.append(f"  {t * 1e3:>8.3f}   {t * 1e3 / b:>8.3f}")
+        rows.append(f"{backend:<13}" + "".join(cells))
+    print(f"policy: {source}, {parameter_count(policy.model):,} parameters, "
+          f"chunk {policy.horizon} x {policy.cfg.action_dim}, {policy.euler_steps} Euler step(s)")
+    print(header)
+    for r in rows:
+        print(r)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

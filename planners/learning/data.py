@@ -1,0 +1,134 @@
+"""Training samples for the flow policy, built in memory from a Minari dataset.
+
+Each episode holds observations ``state[T+1, 6]``, ``goal[T+1, 2]`` (car frame) and
+``local_map[T+1, N, N]``, and ``actions[T, 2]``. Every step ``t = 0 .. T-1`` gives one sample:
+
+    * the local map, ``(v, D, delta)`` and the relative goal at ``t``;
+    * the previous action ``a[t-1]``, zeros (physical units) at ``t = 0`` -- exactly what the
+      sampler passes at the root of the tree, and normalised like every other action;
+    * the target chunk ``a[t : t+T_chunk]``. Windows that run past the end of the episode are
+      padded by repeating the episode's last action, so the approach to the goal (the last
+      ``T_chunk`` steps of every episode, which the paper's code drops) stays in the data; the
+      first actions of such a window, the ones executed, are always real.
+
+Episodes that end in a collision (a negative final reward) are left out. The mirror
+augmentation (:func:`planners.learning.policy.mirror`) is applied per batch with probability 0.5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .policy import Normalization, mirror
+
+
+@dataclass
+class Episode:
+    """One expert episode in raw units (``T`` actions, ``T+1`` observations)."""
+
+    state: np.ndarray
+    goal: np.ndarray
+    local_map: np.ndarray
+    actions: np.ndarray
+
+
+def load_minari_episodes(dataset_id: str) -> list[Episode]:
+    """Read every collision-free episode of a local Minari dataset (never downloads)."""
+    import minari
+
+    try:
+        ds = minari.load_dataset(dataset_id)
+    except Exception as e:
+        raise FileNotFoundError(f"Minari dataset {dataset_id!r} could not be loaded ({e}); create it with "
+                                "`ditree-dataset car` or set MINARI_DATASETS_PATH") from e
+    episodes = []
+    for ep in ds.iterate_episodes():
+        obs = ep.observations
+        for key in ("state", "goal", "local_map"):
+            if key not in obs:
+                raise KeyError(f"dataset {dataset_id!r}: observations lack {key!r} (have {list(obs)})")
+        if len(ep.actions) == 0:
+            continue
+        if ep.rewards is not None and len(ep.rewards) and float(ep.rewards[-1]) < 0:
+            continue
+        episodes.append(Episode(np.asarray(obs["state"]), np.asarray(obs["goal"]),
+                                np.asarray(obs["local_map"]), np.asarray(ep.actions)))
+    if not episodes:
+        raise ValueError(f"dataset {dataset_id!r} has no usable episodes")
+    return episodes
+
+
+class ChunkDataset:
+    """All samples of a list of episodes as flat numpy arrays; batches are gathered by index.
+
+    Args:
+        episodes: the episodes.
+        horizon: actions per target chunk.
+    """
+
+    def __init__(self, episodes: list[Episode], horizon: int):
+        if not episodes:
+            raise ValueError("no episodes")
+        self.horizon = int(horizon)
+        maps, obs, goals, acts, prev, last = [], [], [], [], [], []
+        offset = 0
+        for ep in episodes:
+            T = len(ep.actions)
+            if ep.state.shape[0] < T or ep.goal.shape[0] < T or ep.local_map.shape[0] < T:
+                raise ValueError(f"episode with {T} actions has too few observations")
+            a = np.asarray(ep.actions, dtype=np.float32)
+            maps.append(np.asarray(ep.local_map[:T] > 0.5, dtype=np.uint8))
+            obs.append(np.asarray(ep.state[:T, 3:6], dtype=np.float32))
+            goals.append(np.asarray(ep.goal[:T], dtype=np.float32))
+            acts.append(a)
+            prev.append(np.concatenate([np.zeros((1, a.shape[1]), np.float32), a[:-1]]))
+            last.append(np.full(T, offset + T - 1, dtype=np.int64))
+            offset += T
+        self.local_map = np.concatenate(maps)
+        self.robot_obs = np.concatenate(obs)
+        self.rel_goal = np.concatenate(goals)
+        self.actions = np.concatenate(acts)
+        self.prev_action = np.concatenate(prev)
+        self._last = np.concatenate(last)
+        self.n_episodes = len(episodes)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def normalization(self, action_low, action_high, mirrored: bool = True) -> Normalization:
+        """Dataset statistics (see :meth:`Normalization.from_data`)."""
+        return Normalization.from_data(self.actions, self.robot_obs, action_low, action_high,
+                                       mirrored=mirrored)
+
+    def batch(self, idx: np.ndarray, rng: np.random.Generator | None = None,
+              mirror_p: float = 0.0, norm: Normalization | None = None) -> tuple[np.ndarray, ...]:
+        """Raw samples ``(local_map, robot_obs, prev_action, rel_goal, chunk[B, T, m])`` at ``idx``.
+
+        With ``mirror_p > 0`` (and ``rng``, ``norm``), each sample is mirrored with that
+        probability.
+        """
+        idx = np.asarray(idx)
+        win = np.minimum(idx[:, None] + np.arange(self.horizon)[None, :], self._last[idx][:, None])
+        out = (self.local_map[idx].astype(np.float32), self.robot_obs[idx], self.prev_action[idx],
+               self.rel_goal[idx], self.actions[win])
+        if mirror_p > 0:
+            if rng is None or norm is None:
+                raise ValueError("mirroring needs rng and norm")
+            flip = rng.random(len(idx)) < mirror_p
+            if flip.any():
+                flipped = mirror(*(x[flip] for x in out), norm=norm)
+                for x, f in zip(out, flipped):  # every array of ``out`` is a fresh copy
+                    x[flip] = f
+        return out
+
+
+def split_episodes(episodes: list[Episode], val_fraction: float, seed: int) -> tuple[list, list]:
+    """Shuffle episodes with ``seed`` and hold out ``val_fraction`` of them (at least one) for a
+    validation loss; with a single episode both lists hold it."""
+    if len(episodes) < 2 or val_fraction <= 0:
+        return episodes, episodes
+    order = np.random.default_rng(seed).permutation(len(episodes))
+    n_val = max(1, int(round(val_fraction * len(episodes))))
+    return [episodes[i] for i in order[n_val:]], [episodes[i] for i in order[:n_val]]

@@ -1,0 +1,152 @@
+"""The learned action sampler that turns a kinodynamic RRT into DiTree.
+
+:class:`FlowSampler` implements the tree's action-sampler protocol: given K tree states and K
+targets it returns K action chunks, batched in one network call. Per state it builds what the
+policy was trained on -- the local map (``problem.local_map``), the target in the robot frame,
+``(v, D, delta)`` and the previous action -- and samples a chunk from noise drawn from the
+caller's numpy generator, so a seeded planner is reproducible.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .checkpoint import CheckpointError, load_checkpoint
+from .policy import FlowPolicy
+
+SHIPPED = {"car": "carmaze.pt"}
+
+# The robot-observation slice of each robot's state the policy is conditioned on.
+ROBOT_OBS = {"car": slice(3, 6)}  # (v, D, delta)
+
+
+def default_checkpoint(robot: str = "car") -> Path:
+    """The checkpoint shipped inside the package for ``robot`` (``planners/checkpoints/``).
+
+    Raises:
+        CheckpointError: no checkpoint ships for this robot, or its file is missing.
+    """
+    if robot not in SHIPPED:
+        raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {sorted(SHIPPED)})")
+    path = Path(str(resources.files("planners") / "checkpoints" / SHIPPED[robot]))
+    if not path.is_file():
+        raise CheckpointError(f"the shipped policy checkpoint {path} is missing; reinstall ditree or "
+                              f"train one with `ditree-train {robot} --ship`")
+    return path
+
+
+class FlowSampler:
+    """Action chunks from the flow-matching policy, one per (state, target) pair.
+
+    Args:
+        policy: a loaded :class:`FlowPolicy`, or None to load ``checkpoint``.
+        checkpoint: a checkpoint path; None means the one shipped for ``robot``.
+        robot: the robot the policy must be trained for.
+        goal_bias: probability that a row's policy target is the problem's goal instead of the
+            tree's target, drawn per row ("diffusion goal bias"; the paper's 0.85 means the true
+            goal conditions 87 % of the edges with the tree's 15 % goal targets).
+        execute_steps: actions executed per policy call. With 8 (the paper's receding horizon)
+            an edge of ``edge_steps`` is built closed-loop: 8 actions, propagate, re-plan from the
+            new state, ...; with ``edge_steps`` it is one open-loop chunk (one network call).
+        edge_steps: actions per returned edge (a multiple of ``execute_steps``, at most the
+            policy horizon when open-loop).
+        **policy_kw: passed to :class:`FlowPolicy` (``euler_steps``, ``backend``, ``num_threads``).
+    """
+
+    name = "flow"
+
+    def __init__(self, policy: FlowPolicy | None = None, checkpoint: str | Path | None = None,
+                 robot: str = "car", goal_bias: float = 0.85, execute_steps: int = 8,
+                 edge_steps: int = 64, **policy_kw: Any):
+        if policy is None:
+            path = checkpoint if checkpoint is not None else default_checkpoint(robot)
+            policy = FlowPolicy.from_checkpoint(load_checkpoint(path, robot=robot), **policy_kw)
+        elif policy.robot != robot:
+            raise CheckpointError(f"the policy was trained for robot {policy.robot!r}, not {robot!r}")
+        if not 0.0 <= goal_bias <= 1.0:
+            raise ValueError(f"goal_bias must be in [0, 1], got {goal_bias}")
+        if not 1 <= execute_steps <= policy.horizon or edge_steps % execute_steps:
+            raise ValueError(f"execute_steps must be in [1, {policy.horizon}] and divide edge_steps "
+                             f"({edge_steps}), got {execute_steps}")
+        self.policy = policy
+        self.robot = robot
+        self.goal_bias = float(goal_bias)
+        self.execute_steps = int(execute_steps)
+        self.edge_steps = int(edge_steps)
+        self._obs = ROBOT_OBS[robot]
+
+    @property
+    def horizon(self) -> int:
+        """Actions per returned edge."""
+        return self.edge_steps
+
+    def observations(self, problem, states: np.ndarray, targets: np.ndarray,
+                     prev_actions: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The policy's raw observation for each (state, target position) pair."""
+        states = np.asarray(states, dtype=np.float64).reshape(-1, problem.state_dim)
+        K = len(states)
+        targets = np.broadcast_to(np.asarray(targets, dtype=np.float64), (K, 2))
+        if prev_actions is None:
+            prev_actions = np.zeros((K, problem.action_dim))
+        prev_actions = np.broadcast_to(np.asarray(prev_actions, dtype=np.float64), (K, problem.action_dim))
+        return {"local_map": problem.local_map(states), "robot_obs": states[:, self._obs],
+                "prev_action": prev_actions, "rel_goal": problem.robot.relative_goal(states, targets)}
+
+    def sample(self, problem, states: np.ndarray, targets: np.ndarray, *args: Any,
+               prev_actions: np.ndarray | None = None, rng: np.random.Generator | None = None,
+               context: Any = None) -> np.ndarray:
+        """``states[K, n], targets[K, 2 or n] -> actions[K, edge_steps, m]`` (physical, clipped).
+
+        Accepts both ``sample(problem, states, targets_xy, prev_actions, rng)`` and the tree's
+        ``sample(problem, states, targets, rng, context)``: extra positional arguments are told
+        apart by type (a numpy Generator is the rng, an array the previous actions, anything with
+        ``tree`` and ``nodes`` the tree's SampleContext). Targets may be positions or full states.
+        Without ``prev_actions`` the last action of each node's incoming edge is read from the
+        context's tree (zeros at the root, as in training).
+        """
+        for a in args:
+            if isinstance(a, np.random.Generator):
+                rng = a
+            elif hasattr(a, "tree") and hasattr(a, "nodes"):
+                context = a
+            elif a is not None:
+                prev_actions = a
+        rng = rng if rng is not None else np.random.default_rng()
+        states = np.asarray(states, dtype=np.float64).reshape(-1, problem.state_dim)
+        K = len(states)
+        targets = np.asarray(targets, dtype=np.float64)
+        if targets.shape[-1] != 2:
+            targets = problem.robot.position(targets)
+        targets = np.array(np.broadcast_to(targets, (K, 2)))
+        if self.goal_bias > 0:
+            targets[rng.random(K) < self.goal_bias] = problem.goal
+        if prev_actions is None and context is not None:
+            prev_actions = _last_edge_actions(context, K, problem.action_dim)
+        if self.execute_steps >= self.edge_steps:
+            return self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
+                                              rng=rng)[:, :self.edge_steps]
+        out = np.empty((K, self.edge_steps, problem.action_dim))
+        s, prev = states, prev_actions
+        for k in range(0, self.edge_steps, self.execute_steps):
+            chunk = self.policy.predict_action(self.observations(problem, s, targets, prev), rng=rng)
+            a = chunk[:, :self.execute_steps]
+            out[:, k:k + self.execute_steps] = a
+            if k + self.execute_steps < self.edge_steps:
+                s = problem.propagate(s, a)[:, -1]
+                prev = a[:, -1]
+        return out
+
+
+def _last_edge_actions(context: Any, K: int, m: int) -> np.ndarray:
+    """The last action of each expanded node's incoming edge (zeros at the root or unknown)."""
+    prev = np.zeros((K, m))
+    edges = context.tree.edge_actions
+    for row, node in enumerate(np.asarray(context.nodes).reshape(-1)):
+        e = edges[int(node)] if int(node) < len(edges) else None
+        if e is not None and len(e):
+            prev[row] = e[-1]
+    return prev

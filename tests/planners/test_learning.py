@@ -1,0 +1,355 @@
+"""The learning pipeline: data, normalisation, training, checkpoints, policy and sampler (fast)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import ditree_envs  # noqa: F401  (registers the env ids)
+from ditree_envs.car.env import CarMazeEnv
+from ditree_envs.car.robot import CAR
+from planners.learning import checkpoint as ckpt_mod
+from planners.learning.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    build_model,
+    load_checkpoint,
+    save_checkpoint,
+)
+from planners.learning.data import ChunkDataset, Episode, load_minari_episodes, split_episodes
+from planners.learning.model import FlowNet, ModelConfig
+from planners.learning.policy import FlowPolicy, Normalization, condition_features, mirror
+from planners.learning.sampler import FlowSampler
+from planners.learning.train import TrainConfig, _val_loss, fit, main, rollout, validation_problems
+
+torch.set_num_threads(1)
+SMALL = ModelConfig(widths=(16, 32), map_channels=(8, 8, 8), embed_dim=32).to_dict()
+
+
+def _expert_episodes(n: int = 6, steps: int = 120) -> list[Episode]:
+    """Crude goal-seeking episodes in an open room with one block (enough structure to learn)."""
+    grid = np.zeros((12, 12), int)
+    grid[0, :] = grid[-1, :] = grid[:, 0] = grid[:, -1] = 1
+    grid[5:7, 5:7] = 1
+    env = CarMazeEnv(maze_map=grid.tolist())
+    episodes = []
+    for i in range(n):
+        obs, _ = env.reset(seed=i)
+        rows = {"state": [obs["state"]], "goal": [obs["goal"]], "local_map": [obs["local_map"]]}
+        actions = []
+        for _ in range(steps):
+            g, s = obs["goal"], obs["state"]
+            a = np.array([np.clip(5.0 * (1.5 - s[3]), -10, 10),
+                          np.clip(3.0 * np.arctan2(g[1], g[0]) - 8.0 * s[5], -2, 2)])
+            obs, _, term, _, _ = env.step(a)
+            for k in rows:
+                rows[k].append(obs[k])
+            actions.append(a)
+            if term:
+                break
+        episodes.append(Episode(*(np.array(rows[k]) for k in ("state", "goal", "local_map")),
+                                np.array(actions)))
+    return episodes
+
+
+@pytest.fixture(scope="module")
+def episodes() -> list[Episode]:
+    return _expert_episodes()
+
+
+@pytest.fixture(scope="module")
+def dataset(episodes) -> ChunkDataset:
+    return ChunkDataset(episodes, 64)
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory):
+    """A small model fitted for a few steps, and its run folder."""
+    out = tmp_path_factory.mktemp("run")
+    cfg = TrainConfig(steps=40, batch_size=64, lr=3e-3, warmup_steps=5, checkpoint_every=20,
+                      validate_every=0, model=SMALL)
+    return fit(dataset, dataset, cfg, out, dataset_id="test/synthetic-v0", progress=False), out, cfg
+
+
+# --- data ---------------------------------------------------------------------------------------
+def test_minari_round_trip(episodes, tmp_path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    from minari.data_collector import EpisodeBuffer
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    env = gym.make("CarMaze-Train-v0")
+    buffers = []
+    for i, ep in enumerate(episodes[:3]):
+        T = len(ep.actions)
+        rewards = np.zeros(T)
+        buffers.append(EpisodeBuffer(id=i, observations={"state": ep.state, "goal": ep.goal,
+                                                         "local_map": ep.local_map},
+                                     actions=ep.actions, rewards=rewards, terminations=np.zeros(T, bool),
+                                     truncations=np.zeros(T, bool), infos={}))
+    # one collided episode (negative final reward) that the loader must skip
+    bad = episodes[3]
+    T = len(bad.actions)
+    buffers.append(EpisodeBuffer(id=3, observations={"state": bad.state, "goal": bad.goal,
+                                                     "local_map": bad.local_map},
+                                 actions=bad.actions, rewards=np.r_[np.zeros(T - 1), -1.0],
+                                 terminations=np.r_[np.zeros(T - 1, bool), True],
+                                 truncations=np.zeros(T, bool), infos={}))
+    minari.create_dataset_from_buffers("test/tiny-v0", buffers, observation_space=env.observation_space,
+                                       action_space=env.action_space, algorithm_name="test",
+                                       author="t", author_email="t@t", code_permalink="none",
+                                       description="tiny", data_format="hdf5")
+    loaded = load_minari_episodes("test/tiny-v0")
+    assert len(loaded) == 3
+    np.testing.assert_allclose(loaded[1].actions, episodes[1].actions, rtol=1e-6)
+    with pytest.raises(FileNotFoundError, match="ditree-dataset"):
+        load_minari_episodes("test/absent-v0")
+
+
+def test_samples_previous_action_and_padding(episodes, dataset):
+    k = next(i for i, e in enumerate(episodes) if len(e.actions) >= 64)
+    ep = episodes[k]
+    T = len(ep.actions)
+    o = sum(len(e.actions) for e in episodes[:k])
+    lm, obs, prev, goal, chunk = dataset.batch(np.array([o, o + 1, o + T - 1]))
+    np.testing.assert_array_equal(prev[0], 0.0)  # zeros at t = 0, physical units
+    np.testing.assert_allclose(prev[1], ep.actions[0], rtol=1e-6)
+    np.testing.assert_allclose(chunk[0], ep.actions[:64], rtol=1e-6)
+    np.testing.assert_allclose(chunk[2], np.repeat(ep.actions[-1:], 64, 0), rtol=1e-6)  # padded tail
+    np.testing.assert_allclose(lm[1], ep.local_map[1])
+    np.testing.assert_allclose(obs[1], ep.state[1, 3:6], rtol=1e-6)
+    np.testing.assert_allclose(goal[1], ep.goal[1], rtol=1e-6)
+    assert len(dataset) == sum(len(e.actions) for e in episodes)
+    tr, va = split_episodes(episodes, 0.2, seed=0)
+    assert len(tr) + len(va) == len(episodes) and va
+
+
+def test_mirror_is_a_reflection(dataset):
+    norm = dataset.normalization(CAR.action_low, CAR.action_high)
+    raw = dataset.batch(np.arange(10))
+    m = mirror(*raw, norm=norm)
+    np.testing.assert_array_equal(m[0], raw[0][:, ::-1, :])
+    np.testing.assert_allclose(m[3][:, 1], -raw[3][:, 1])
+    np.testing.assert_allclose(m[1][:, 2], -raw[1][:, 2])
+    np.testing.assert_allclose(m[4][..., 1], -raw[4][..., 1])
+    np.testing.assert_allclose(m[4][..., 0], raw[4][..., 0])
+    for a, b in zip(mirror(*m, norm=norm), raw):
+        np.testing.assert_array_equal(a, b)
+    aug = dataset.batch(np.arange(200), np.random.default_rng(0), 0.5, norm)
+    flipped = ~np.isclose(aug[3][:, 1], dataset.batch(np.arange(200))[3][:, 1])
+    assert 0.2 < flipped.mean() < 0.8
+
+
+def test_map_mirror_matches_the_world(dataset):
+    """The flipped crop of a state equals the crop of the state reflected about its heading."""
+    from ditree_envs.maze import Maze
+
+    grid = np.ones((9, 9), int)
+    grid[1:8, 1:8] = 0
+    grid[3, 5] = 1  # asymmetric obstacles near a car at the centre facing +x
+    grid[6, 4] = 1
+    maze = Maze.load(grid.tolist())
+    s = np.array([[0.3, 0.1, 0.0, 0, 0, 0]])
+    s_ref = np.array([[0.3, -0.1, 0.0, 0, 0, 0]])  # reflected about the world x-axis
+    maze_ref = Maze.load(grid[::-1].tolist())  # row r <-> row H-1-r is y <-> -y
+    assert not np.array_equal(CAR.local_map(maze, s)[0], CAR.local_map(maze, s)[0][::-1])
+    np.testing.assert_array_equal(CAR.local_map(maze, s)[0][::-1], CAR.local_map(maze_ref, s_ref)[0])
+
+
+# --- normalisation and features -------------------------------------------------------------------
+def test_normalization_from_data_and_features(dataset):
+    norm = dataset.normalization(CAR.action_low, CAR.action_high)
+    np.testing.assert_allclose(norm.action_mean[0], dataset.actions[:, 0].mean(), rtol=1e-5)
+    np.testing.assert_allclose(norm.action_std[0], dataset.actions[:, 0].std(), rtol=1e-5)
+    np.testing.assert_allclose(norm.robot_obs_mean[:2], dataset.robot_obs[:, :2].mean(0), rtol=1e-5)
+    assert norm.action_mean[1] == 0 and norm.robot_obs_mean[2] == 0  # lateral dims, mirrored data
+    assert Normalization.from_dict(norm.to_dict()).to_dict() == norm.to_dict()
+    raw = dataset.batch(np.arange(64))
+    m, c = condition_features(norm, *raw[:4])
+    assert set(np.unique(m)) <= {-1.0, 1.0} and m.dtype == np.float32
+    assert c.shape == (64, 9) and np.isfinite(c).all()
+    np.testing.assert_allclose(c[0, 3:5], -norm.action_mean / norm.action_std, rtol=1e-6)  # prev = 0
+    np.testing.assert_allclose(np.linalg.norm(c[:, 5:7], axis=1), 1.0, atol=0.05)  # goal direction
+
+
+def test_bad_normalization_rejected():
+    with pytest.raises(ValueError, match="positive"):
+        Normalization(np.zeros(2), np.zeros(2), np.zeros(3), np.ones(3), [-1, -1], [1, 1])
+
+
+# --- training -------------------------------------------------------------------------------------
+def test_few_steps_lower_the_loss(trained, dataset):
+    ckpt, out, cfg = trained
+    device = torch.device("cpu")
+    untrained = FlowNet(ModelConfig.from_dict(SMALL))
+    norm = Normalization.from_dict(ckpt.normalization)
+    before = _val_loss(untrained, dataset, norm, cfg, device)
+    after = _val_loss(build_model(ckpt), dataset, norm, cfg, device)
+    assert after < 0.85 * before, (before, after)
+    assert (out / "loss.png").stat().st_size > 1000
+    assert (out / "last.pt").exists() and (out / "final.pt").exists()
+    assert ckpt.training["steps"] == 40 and ckpt.dataset_id == "test/synthetic-v0"
+
+
+def test_training_resumes(dataset, tmp_path):
+    cfg = TrainConfig(steps=4, batch_size=16, warmup_steps=2, checkpoint_every=2, validate_every=0,
+                      model=SMALL)
+    fit(dataset, None, cfg, tmp_path, dataset_id="d-v0", progress=False)
+    first = torch.load(tmp_path / "last.pt", weights_only=True)
+    ck = fit(dataset, None, dataclasses.replace(cfg, steps=6), tmp_path, dataset_id="d-v0", progress=False)
+    state = torch.load(tmp_path / "last.pt", weights_only=True)
+    assert state["step"] == 6 and len(state["history"]["loss"]) == 6
+    assert state["history"]["loss"][:4] == first["history"]["loss"]
+    assert ck.training["steps"] == 6
+    with pytest.raises(SystemExit, match="another run"):
+        fit(dataset, None, cfg, tmp_path, dataset_id="other-v0", progress=False)
+
+
+def test_ant_is_not_available_yet(capsys):
+    with pytest.raises(SystemExit):
+        main(["ant"])
+    assert "not available yet" in capsys.readouterr().err
+
+
+def test_validation_rollouts_run(trained):
+    ckpt = trained[0]
+    policy = FlowPolicy.from_checkpoint(ckpt, backend="torch")
+    problem = validation_problems(["ValSmall"])["ValSmall"]
+    res = rollout(policy, problem, n=4, max_steps=48, execute=8, rng=np.random.default_rng(0))
+    assert set(res) == {"success", "collision", "best_distance", "steps_to_goal"}
+    assert 0 <= res["success"] + res["collision"] <= 1
+    assert res["best_distance"] <= problem.goal_distance(problem.start[None])[0] + 1e-9
+
+
+# --- checkpoints ----------------------------------------------------------------------------------
+def test_checkpoint_round_trip(trained, tmp_path):
+    ckpt = trained[0]
+    path = save_checkpoint(ckpt, tmp_path / "p.pt")
+    loaded = load_checkpoint(path, robot="car")
+    assert loaded.normalization == ckpt.normalization
+    assert loaded.model_config == ckpt.model_config
+    assert loaded.dataset_id == ckpt.dataset_id and loaded.training["steps"] == 40
+    a = FlowPolicy.from_checkpoint(ckpt, backend="torch")
+    b = FlowPolicy.from_checkpoint(path, backend="torch")
+    obs = _obs(5)
+    noise = np.random.default_rng(1).standard_normal((5, 64, 2))
+    np.testing.assert_array_equal(a.predict_action(obs, noise=noise), b.predict_action(obs, noise=noise))
+    assert b.norm.to_dict() == ckpt.normalization  # the stored statistics are what the policy uses
+
+
+def test_checkpoint_errors(trained, tmp_path):
+    ckpt = trained[0]
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "absent.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(tmp_path / "junk.pt")
+    good = save_checkpoint(ckpt, tmp_path / "good.pt")
+    (tmp_path / "cut.pt").write_bytes(good.read_bytes()[:2000])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(tmp_path / "cut.pt")
+    with pytest.raises(CheckpointError, match="robot 'car', not 'ant'"):
+        load_checkpoint(good, robot="ant")
+    payload = ckpt.to_payload()
+    payload["format_version"] = ckpt_mod.FORMAT_VERSION + 1
+    torch.save(payload, tmp_path / "v.pt")
+    with pytest.raises(CheckpointError, match="format version"):
+        load_checkpoint(tmp_path / "v.pt")
+    wrong_map = dataclasses.replace(ckpt, model_config=dataclasses.replace(ckpt.model_config, map_size=16))
+    save_checkpoint(wrong_map, tmp_path / "m.pt")
+    with pytest.raises(CheckpointError, match="map_size"):
+        load_checkpoint(tmp_path / "m.pt", robot="car")
+    other = FlowNet(ModelConfig.from_dict({**SMALL, "widths": [8, 16]}))
+    mismatched = Checkpoint("car", ckpt.model_config, ckpt.normalization, other.state_dict())
+    save_checkpoint(mismatched, tmp_path / "w.pt")
+    with pytest.raises(CheckpointError, match="do not fit"):
+        build_model(load_checkpoint(tmp_path / "w.pt"))
+    with pytest.raises(CheckpointError, match="not found"):
+        FlowSampler(checkpoint=tmp_path / "absent.pt")
+
+
+# --- policy and sampler ---------------------------------------------------------------------------
+def _obs(B: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(B)
+    return {"local_map": (rng.random((B, 20, 20)) < 0.3).astype(np.float32),
+            "robot_obs": np.c_[rng.uniform(0, 3, B), rng.uniform(0, 1, B), rng.uniform(-0.4, 0.4, B)],
+            "prev_action": rng.normal(size=(B, 2)), "rel_goal": rng.normal(size=(B, 2)) * 5}
+
+
+def test_backends_agree(trained):
+    ckpt = trained[0]
+    obs = _obs(7)
+    noise = np.random.default_rng(2).standard_normal((7, 64, 2))
+    ref = FlowPolicy.from_checkpoint(ckpt, backend="torch").predict_action(obs, noise=noise)
+    backends = ["torchscript"]
+    if all(importlib.util.find_spec(m) for m in ("onnx", "onnxruntime")):
+        backends.append("onnxruntime")
+    for b in backends + ["auto"]:
+        out = FlowPolicy.from_checkpoint(ckpt, backend=b).predict_action(obs, noise=noise)
+        np.testing.assert_allclose(out, ref, atol=1e-3, rtol=1e-4)
+    with pytest.raises(ValueError, match="unknown backend"):
+        FlowPolicy.from_checkpoint(ckpt, backend="tensorrt")
+
+
+def test_sampler_shapes_bounds_and_seeding(trained):
+    problem = validation_problems(["ValLarge"])["ValLarge"]
+    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
+    sampler = FlowSampler(policy)
+    K = 9
+    rng = np.random.default_rng(0)
+    states = problem.sample_states(rng, K)
+    targets = problem.sample_positions(rng, K)
+    prev = rng.uniform(problem.action_low, problem.action_high, (K, 2))
+    a = sampler.sample(problem, states, targets, prev, np.random.default_rng(5))
+    assert a.shape == (K, 64, 2) and np.isfinite(a).all()
+    assert (a >= problem.action_low).all() and (a <= problem.action_high).all()
+    b = sampler.sample(problem, states, targets, prev, np.random.default_rng(5))
+    np.testing.assert_array_equal(a, b)
+    c = sampler.sample(problem, states, targets, np.random.default_rng(5))  # the tree's argument order
+    d = sampler.sample(problem, states, targets, rng=np.random.default_rng(5))
+    assert c.shape == (K, 64, 2)
+    np.testing.assert_array_equal(c, d)
+    one = sampler.sample(problem, problem.start[None], problem.goal, rng=np.random.default_rng(1))
+    assert one.shape == (1, 64, 2)
+    obs = sampler.observations(problem, states, targets, prev)
+    np.testing.assert_allclose(obs["rel_goal"], CAR.relative_goal(states, targets))
+    np.testing.assert_array_equal(obs["robot_obs"], states[:, 3:6])
+    with pytest.raises(CheckpointError, match="trained for robot"):
+        FlowSampler(sampler.policy, robot="ant")
+
+
+def test_sampler_closed_loop_matches_policy_calls(trained):
+    """execute_steps=8 re-plans from the propagated state; full targets and tree contexts work."""
+    problem = validation_problems(["ValSmall"])["ValSmall"]
+    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
+    closed = FlowSampler(policy, goal_bias=1.0, execute_steps=8, edge_steps=16)
+    start = np.repeat(problem.start[None], 2, 0)
+    targets = problem.sample_states(np.random.default_rng(0), 2)  # full states: positions are used
+    a = closed.sample(problem, start, targets, rng=np.random.default_rng(3))
+    assert a.shape == (2, 16, 2)
+    rng = np.random.default_rng(3)
+    rng.random(2)  # the goal-bias draw
+    goal = np.repeat(problem.goal[None], 2, 0)
+    first = policy.predict_action(closed.observations(problem, start, goal), rng=rng)[:, :8]
+    mid = problem.propagate(start, first)[:, -1]
+    second = policy.predict_action(closed.observations(problem, mid, goal, first[:, -1]), rng=rng)[:, :8]
+    np.testing.assert_allclose(a, np.concatenate([first, second], 1), atol=1e-6)
+
+    class Tree:  # the piece of planners.tree.Tree the sampler reads
+        edge_actions = [np.zeros((0, 2)), np.array([[1.0, 0.5], [2.0, -0.5]]), None]
+
+    class Context:
+        tree, nodes = Tree(), np.array([0, 1, 2])
+
+    open_loop = FlowSampler(policy, goal_bias=0.0, execute_steps=64)
+    s3 = np.repeat(problem.start[None], 3, 0)
+    with_ctx = open_loop.sample(problem, s3, problem.goal, np.random.default_rng(4), Context())
+    explicit = open_loop.sample(problem, s3, problem.goal, np.array([[0, 0], [2.0, -0.5], [0, 0]]),
+                                np.random.default_rng(4))
+    np.testing.assert_array_equal(with_ctx, explicit)
+    with pytest.raises(ValueError, match="execute_steps"):
+        FlowSampler(policy, execute_steps=7)
