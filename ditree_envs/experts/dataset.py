@@ -1,0 +1,283 @@
+"""Expert episodes as Minari datasets, written atomically.
+
+Each car episode becomes one Minari episode with the env's own ``Dict`` observation (``"state"``
+[T+1, 6] - the raw simulator state -, ``"goal"`` [T+1, 2] in the car frame and ``"local_map"``
+[T+1, 20, 20] float32 0/1, exactly what :class:`~ditree_envs.car.env.CarMazeEnv` returns), the
+float32 rate actions [T, 2], the env's rewards / terminations / truncations and its infos
+(``success``, ``collision``, ``distance_to_goal``; T+1 rows, reset info first). The reset
+``options`` (start cell, goal cell, start heading) and ``seed`` make ``env.reset(seed=...,
+options=...)`` restore the episode's start; the episode metadata adds the map, the grid path and
+every drawn expert parameter; the dataset metadata key ``"ditree"`` holds the generator
+configuration, seed and drop report.
+
+Writing is all-or-nothing: the dataset is built under a hidden temporary root beside the real
+one (same file system, ignored by Minari's listings), compressed, and moved into place with one
+``os.replace``. An interruption leaves nothing behind at the dataset's id.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import re
+import shutil
+import uuid
+import warnings
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from ..car.robot import CAR
+from ..maze import Maze
+from ..scenarios import TRAIN_MAP
+from .car_expert import CarEpisode
+
+DEFAULT_CAR_DATASET_ID = "ditree/carmaze-train-expert-v0"
+_ID_RE = re.compile(r"^(?:[-\w]+/)*[-\w]+-v\d+$")
+_TMP_PREFIX = ".ditree-tmp-"
+_TRASH_PREFIX = ".ditree-trash-"
+
+
+class DatasetError(ValueError):
+    """A dataset id that cannot be used, or a dataset that cannot be written."""
+
+
+class DatasetExistsError(DatasetError, FileExistsError):
+    """A dataset with the id exists and ``force`` was not given."""
+
+
+def validate_dataset_id(dataset_id: str) -> tuple[str | None, str, int]:
+    """Check a Minari id ``(namespace/)name-vN`` before anything is created; returns its parts.
+
+    Minari leaves a half-created folder behind for a bad id, so this runs first.
+    """
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    if not isinstance(dataset_id, str) or not _ID_RE.fullmatch(dataset_id):
+        raise DatasetError(f"invalid dataset id {dataset_id!r}: use (namespace/)name-vN with letters, "
+                           f"digits, '-' and '_' only, e.g. {DEFAULT_CAR_DATASET_ID!r}")
+    try:
+        return parse_dataset_id(dataset_id)
+    except (ValueError, TypeError) as exc:
+        raise DatasetError(f"invalid dataset id {dataset_id!r}: {exc}") from None
+
+
+def datasets_root() -> Path:
+    """Minari's local root: ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets`` (created)."""
+    root = os.environ.get("MINARI_DATASETS_PATH") or os.path.join(os.path.expanduser("~"), ".minari",
+                                                                  "datasets")
+    Path(root).mkdir(parents=True, exist_ok=True)
+    return Path(root)
+
+
+def dataset_dir(dataset_id: str) -> Path:
+    """Where the dataset with this id lives (or would live)."""
+    validate_dataset_id(dataset_id)
+    return datasets_root() / dataset_id
+
+
+def default_car_dataset_id(map_name: str) -> str:
+    """``ditree/carmaze-train-expert-v0`` on the training maze, ``ditree/carmaze-<map>-expert-v0`` else."""
+    if map_name == TRAIN_MAP:
+        return DEFAULT_CAR_DATASET_ID
+    slug = re.sub(r"[^\w-]+", "_", Path(map_name).stem).strip("_").lower() or "custom"
+    return f"ditree/carmaze-{slug}-expert-v0"
+
+
+def car_env_spec(map_name: str) -> gym.envs.registration.EnvSpec:
+    """The spec ``recover_environment()`` rebuilds: ``CarMaze-Train-v0`` or ``CarMaze-v0`` on the map."""
+    import ditree_envs  # noqa: F401  (registers the ids)
+
+    if map_name == TRAIN_MAP:
+        return gym.spec("CarMaze-Train-v0")
+    return dataclasses.replace(gym.spec("CarMaze-v0"), kwargs={"maze_map": map_name})
+
+
+# --- episodes --------------------------------------------------------------------------------
+def car_episode_buffer(ep: CarEpisode, maze: Maze, index: int):
+    """The Minari :class:`EpisodeBuffer` of one car episode (observations as CarMazeEnv gives them)."""
+    from minari.data_collector import EpisodeBuffer
+
+    s = ep.states
+    T = ep.steps
+    dist = np.hypot(s[:, 0] - ep.goal[0], s[:, 1] - ep.goal[1])
+    success = np.zeros(T + 1, dtype=bool)
+    success[-1] = True
+    rewards = np.zeros(T)
+    rewards[-1] = 1.0
+    terminations = np.zeros(T, dtype=bool)
+    terminations[-1] = True
+    obs = {"state": s.copy(), "goal": CAR.relative_goal(s, ep.goal),
+           "local_map": CAR.local_map(maze, s).astype(np.float32)}
+    infos = {"success": success, "collision": np.zeros(T + 1, dtype=bool), "distance_to_goal": dist}
+    options = {"start_cell": np.array(ep.plan.start_cell), "goal_cell": np.array(ep.plan.goal_cell),
+               "start_heading_deg": float(ep.plan.heading_deg)}
+    return EpisodeBuffer(id=index, seed=ep.plan.seed, options=options, observations=obs,
+                         actions=ep.actions.astype(np.float32), rewards=rewards,
+                         terminations=terminations, truncations=np.zeros(T, dtype=bool), infos=infos)
+
+
+def car_episode_metadata(ep: CarEpisode, map_name: str) -> dict:
+    """Flat episode attributes (``"expert/<name>"`` for the drawn parameters); Minari unflattens '/'."""
+    meta = {"map_name": map_name, "attempt": int(ep.plan.attempt),
+            "aligned_start": bool(ep.plan.aligned_start), "path_cells": np.asarray(ep.plan.path_cells),
+            "goal_xy": np.asarray(ep.goal, dtype=np.float64)}
+    meta.update({f"expert/{k}": float(v) for k, v in ep.plan.params.items()})
+    return meta
+
+
+# --- writing ---------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _minari_root(path: Path) -> Iterator[None]:
+    """Point Minari at another datasets root for the duration of the block (process-wide)."""
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(path)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove_stale(root: Path) -> None:
+    """Delete temporary folders left by killed writers (their process no longer exists)."""
+    for d in root.iterdir():
+        if d.is_dir() and d.name.startswith((_TMP_PREFIX, _TRASH_PREFIX)):
+            try:
+                pid = int(d.name.split("-")[2])
+            except (IndexError, ValueError):
+                continue
+            if not _pid_alive(pid):
+                shutil.rmtree(d, ignore_errors=True)
+
+
+def compress_hdf5(path: Path, level: int = 4) -> None:
+    """Rewrite an HDF5 file with gzip + shuffle on every numeric array (h5py reads it transparently).
+
+    The 0/1 float32 local maps shrink about 50x; the file is replaced only when complete.
+    """
+    import h5py
+
+    tmp = path.with_name(path.name + ".compressing")
+
+    def copy(src, dst) -> None:
+        dst.attrs.update(src.attrs)
+        for key, obj in src.items():
+            if isinstance(obj, h5py.Group):
+                copy(obj, dst.create_group(key))
+                continue
+            kw = {}
+            if obj.ndim >= 1 and obj.size >= 16 and obj.dtype.kind in "fiub":
+                kw = {"compression": "gzip", "compression_opts": level, "shuffle": True, "chunks": True}
+            ds = dst.create_dataset(key, data=obj[()], maxshape=obj.maxshape, **kw)
+            ds.attrs.update(obj.attrs)
+
+    try:
+        with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
+            copy(src, dst)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_dataset(dataset_id: str, batches: Iterable[list[tuple[object, dict]]],
+                  env_spec: gym.envs.registration.EnvSpec, *, force: bool = False,
+                  algorithm_name: str = "", description: str = "",
+                  extra_metadata: Callable[[], dict] | None = None,
+                  finalize: Callable[[Path], None] | None = None, compress: bool = True) -> Path:
+    """Write episodes as a Minari dataset at ``dataset_id``, all at once or not at all.
+
+    Args:
+        dataset_id: ``(namespace/)name-vN``.
+        batches: lists of ``(EpisodeBuffer, episode_metadata)``; consumed lazily, so a generator
+            can simulate while earlier batches are on disk.
+        env_spec: stored for ``recover_environment()``.
+        force: replace an existing dataset with this id.
+        algorithm_name, description: Minari metadata.
+        extra_metadata: called after the last batch; its dict is stored under ``"ditree"``.
+        finalize: called with the dataset's (temporary) folder before the move, e.g. to add files.
+        compress: gzip the HDF5 arrays (default).
+
+    Returns:
+        The dataset's folder.
+
+    Raises:
+        DatasetError: a bad id, or no episodes.
+        DatasetExistsError: the id exists and ``force`` is False.
+    """
+    import minari
+    from minari.namespace import create_namespace, list_local_namespaces
+
+    namespace = validate_dataset_id(dataset_id)[0]
+    root = datasets_root()
+    final = root / dataset_id
+    if final.exists() and not force:
+        raise DatasetExistsError(f"dataset {dataset_id!r} already exists at {final}; "
+                                 f"pass --force (force=True) to overwrite it")
+    _remove_stale(root)
+    tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp_root = root / f"{_TMP_PREFIX}{tag}"
+    trash = root / f"{_TRASH_PREFIX}{tag}"
+    try:
+        with _minari_root(tmp_root):
+            dataset = None
+            for batch in batches:
+                buffers = [b for b, _ in batch]
+                metas = [m for _, m in batch]
+                if dataset is None:
+                    with warnings.catch_warnings():
+                        warnings.filterwarnings("ignore", message=r".*is set to None", category=UserWarning)
+                        dataset = minari.create_dataset_from_buffers(
+                            dataset_id, buffers, env=env_spec, algorithm_name=algorithm_name,
+                            author="ditree", description=description, data_format="hdf5")
+                    first = 0
+                else:
+                    first = dataset.storage.total_episodes
+                    dataset.storage.update_episodes(buffers)
+                dataset.storage.update_episode_metadata(metas, range(first, first + len(metas)))
+            if dataset is None:
+                raise DatasetError("no episodes to write")
+            if extra_metadata is not None:
+                dataset.storage.update_metadata({"ditree": extra_metadata()})
+            if compress:
+                compress_hdf5(dataset.storage.data_path / "main_data.hdf5")
+                dataset.storage.update_metadata({"dataset_size": float(dataset.storage.get_size())})
+            if finalize is not None:
+                finalize(tmp_root / dataset_id)
+        if namespace is not None and namespace not in list_local_namespaces():
+            create_namespace(namespace)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        if final.exists():
+            os.replace(final, trash)
+        os.replace(tmp_root / dataset_id, final)
+    finally:
+        shutil.rmtree(tmp_root, ignore_errors=True)
+        shutil.rmtree(trash, ignore_errors=True)
+    return final
+
+
+def car_batches(episode_batches: Iterable[list[CarEpisode]], maze: Maze,
+                map_name: str) -> Iterator[list[tuple[object, dict]]]:
+    """Turn batches of car episodes into ``(EpisodeBuffer, metadata)`` batches, numbering from 0."""
+    index = 0
+    for batch in episode_batches:
+        out = []
+        for ep in batch:
+            out.append((car_episode_buffer(ep, maze, index), car_episode_metadata(ep, map_name)))
+            index += 1
+        yield out
