@@ -37,9 +37,9 @@ def _trial(args: tuple[str, dict, str, int, float]) -> dict:
     env.reset(seed=0)
     problem = env.unwrapped.planning_problem()
     planner = make_planner(planner_name, **params)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = planner.plan(problem, budget, seed)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     length = float(np.linalg.norm(np.diff(res.states[:, :2], axis=0), axis=1).sum()) if res.success else None
     ok = res.success
     if ok:  # trust nothing: re-simulate and re-check
@@ -47,7 +47,8 @@ def _trial(args: tuple[str, dict, str, int, float]) -> dict:
         ok = bool(np.allclose(sim, res.states, atol=1e-9) and problem.is_valid(sim).all()
                   and problem.goal_reached(sim[-1:])[0])
     return {"scenario": scenario, "seed": seed, "success": ok, "tts": res.time_to_solution_s,
-            "wall": wall, "length": length, "tree": res.tree_size, "iterations": res.iterations,
+            "wall": wall, "cpu": cpu, "length": length,
+            "steps": res.extra.get("propagation_steps"), "tree": res.tree_size, "iterations": res.iterations,
             "impl": res.implementation, "split": {k: round(v, 3) for k, v in res.time_split.items()}}
 
 
@@ -85,19 +86,22 @@ def main(argv: list[str] | None = None) -> int:
                 with open(a.json, "a") as fh:
                     fh.write(json.dumps({"planner": a.planner, "params": params, **r}) + "\n")
     print(f"{a.planner} {params} budget {a.budget:g}s  impl: {rows[0]['impl']}")
-    all_t = []
+    all_t, all_c = [], []
     for sc in a.scenarios:
         rs = [r for r in rows if r["scenario"] == sc]
         ok = [r for r in rs if r["success"]]
         ts = [r["tts"] for r in ok]
         all_t += ts + [float("inf")] * (len(rs) - len(ok))
+        all_c += [r["cpu"] for r in ok] + [float("inf")] * (len(rs) - len(ok))
         med_t = statistics.median(ts) if ts else float("nan")
         mean_t = statistics.mean(ts) if ts else float("nan")
         med_l = statistics.median(r["length"] for r in ok) if ok else float("nan")
         med_n = statistics.median(r["tree"] for r in rs)
-        print(f"  {sc:9s} success {len(ok)}/{len(rs)}  median t {med_t:6.2f}s  mean t {mean_t:6.2f}s  "
-              f"median length {med_l:6.1f} m  median tree {med_n:.0f}")
-    print(f"  {'all':9s} median t (failures = inf) {statistics.median(all_t):.2f}s")
+        med_c = statistics.median(r["cpu"] for r in ok) if ok else float("nan")
+        print(f"  {sc:9s} success {len(ok)}/{len(rs)}  median t {med_t:6.2f}s (cpu {med_c:6.2f}s)  "
+              f"mean t {mean_t:6.2f}s  median length {med_l:6.1f} m  median tree {med_n:.0f}")
+    print(f"  {'all':9s} median t (failures = inf) {statistics.median(all_t):.2f}s, "
+          f"cpu {statistics.median(all_c):.2f}s; success {sum(r['success'] for r in rows)}/{len(rows)}")
     sys.stdout.flush()
     return 0
 

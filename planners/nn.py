@@ -48,6 +48,7 @@ class NearestNeighbors:
         self._tree: cKDTree | None = None
         self._tree_ids = np.zeros(0, dtype=np.intp)  # KD-tree row -> point id
         self._tree_dead = 0         # removed points still inside the KD-tree
+        self._buf_dead = 0          # removed points still inside the buffer
         self._buf_start = 0         # ids >= _buf_start are in the buffer
         self.rebuilds = 0
 
@@ -84,7 +85,9 @@ class NearestNeighbors:
             return
         self._alive[ids] = False
         self._n_alive -= len(ids)
-        self._tree_dead += int(np.count_nonzero(ids < self._buf_start))
+        in_tree = int(np.count_nonzero(ids < self._buf_start))
+        self._tree_dead += in_tree
+        self._buf_dead += len(ids) - in_tree
         if self._tree_dead > 0.5 * len(self._tree_ids):
             self._rebuild()
 
@@ -99,6 +102,7 @@ class NearestNeighbors:
         self._tree_ids = ids
         self._tree = cKDTree(self._pts[ids]) if len(ids) else None
         self._tree_dead = 0
+        self._buf_dead = 0
         self._buf_start = self._n
         self.rebuilds += 1
 
@@ -108,25 +112,25 @@ class NearestNeighbors:
         q = np.asarray(queries, dtype=np.float64).reshape(-1, self.dim)
         if self._n_alive == 0:
             raise ValueError("nearest() on an empty index")
-        K = len(q)
-        best_d = np.full(K, np.inf)
-        best_i = np.full(K, -1, dtype=np.intp)
-        if self._tree is not None:
-            if self._tree_dead == 0:
-                d, r = self._tree.query(q, k=1)
-                best_d, best_i = d, self._tree_ids[r]
-            else:
-                best_d, best_i = self._tree_nearest_live(q)
-        bi = np.arange(self._buf_start, self._n)
-        bi = bi[self._alive[bi]]
-        if len(bi):
-            diff = q[:, None, :] - self._pts[bi][None, :, :]
+        if self._tree is None:
+            best_d, best_i = None, None
+        elif self._tree_dead == 0:
+            best_d, r = self._tree.query(q, k=1)
+            best_i = self._tree_ids[r]
+        else:
+            best_d, best_i = self._tree_nearest_live(q)
+        lo, hi = self._buf_start, self._n
+        if hi > lo:
+            diff = q[:, None, :] - self._pts[None, lo:hi, :]
             d2 = np.einsum("kbd,kbd->kb", diff, diff)
+            if self._buf_dead:
+                d2[:, ~self._alive[lo:hi]] = np.inf
             j = np.argmin(d2, axis=1)
-            bd = np.sqrt(d2[np.arange(K), j])
+            bd = np.sqrt(d2[np.arange(len(q)), j])
+            if best_d is None:
+                return j + lo, bd
             closer = bd < best_d
-            best_d = np.where(closer, bd, best_d)
-            best_i = np.where(closer, bi[j], best_i)
+            return np.where(closer, j + lo, best_i), np.where(closer, bd, best_d)
         return best_i, best_d
 
     def _tree_nearest_live(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

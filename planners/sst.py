@@ -71,22 +71,26 @@ class SSTBackbone(RRTBackbone):
 
     def select(self, target_features: np.ndarray) -> np.ndarray:
         r = self.cfg.selection_radius
-        ids, _ = self.nn.nearest(target_features)
         if r <= 0:
-            return ids
+            return self.nn.nearest(target_features)[0]
         cost = self.tree.cost
+        ids = np.full(len(target_features), -1, dtype=np.intp)
         for k, near in enumerate(self.nn.within_many(target_features, r)):
             if len(near):
                 ids[k] = near[np.argmin(cost[near])]
+        empty = ids < 0
+        if empty.any():
+            ids[empty] = self.nn.nearest(target_features[empty])[0]
         return ids
 
-    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, goal: bool) -> int:
+    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, edge_cost: float,
+               goal: bool) -> int:
         tree = self.tree
         if not self.nn.alive(parent):
             return -1  # deactivated earlier in this batch
         end = edge_states[-1]
         f = self.features(end[None])
-        cost = tree.cost[parent] + self.edge_cost(edge_states, parent)
+        cost = tree.cost[parent] + edge_cost
         w, d = self.witnesses.nearest(f)
         if d[0] > self.cfg.pruning_radius:
             w = int(self.witnesses.add(f)[0])

@@ -256,18 +256,16 @@ class RRTBackbone:
         ids, _ = self.nn.nearest(target_features)
         return ids
 
-    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, goal: bool) -> int:
-        """Add the edge's end state as a node (RRT always does); returns its id or -1."""
+    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, edge_cost: float,
+               goal: bool) -> int:
+        """Add the edge's end state as a node (RRT always does); returns its id or -1.
+
+        ``edge_cost`` is the edge's planar length (path cost = the benchmark's path length).
+        """
         end = edge_states[-1]
-        cost = self.tree.cost[parent] + self.edge_cost(edge_states, parent)
-        i = self.tree.add(end, parent, actions, edge_states, cost)
+        i = self.tree.add(end, parent, actions, edge_states, self.tree.cost[parent] + edge_cost)
         self.nn.add(self.features(end[None]))
         return i
-
-    def edge_cost(self, edge_states: np.ndarray, parent: int) -> float:
-        """The planar length of an edge (the path-length metric of the benchmark)."""
-        xy = self.problem.robot.position(np.vstack([self.tree.states[parent][None], edge_states]))
-        return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
 
     def stop_on_goal(self) -> bool:
         """Whether the first goal hit ends the search (RRT: yes)."""
@@ -316,6 +314,8 @@ class RRTBackbone:
                 edge = traj[:, 1:]
                 first_bad = first_true(~problem.is_valid(edge), lengths)
                 first_goal = first_true(problem.goal_reached(edge), lengths)
+                xy = problem.robot.position(traj)
+                run_length = np.cumsum(np.sqrt(((xy[:, 1:] - xy[:, :-1]) ** 2).sum(axis=-1)), axis=1)
             iterations += K
             done = False
             for k in range(K):
@@ -330,7 +330,8 @@ class RRTBackbone:
                 else:
                     continue
                 with timer("nearest_neighbour"):
-                    i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(), goal)
+                    i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(),
+                                    float(run_length[k, L - 1]), goal)
                 if goal and i >= 0 and (best < 0 or tree.cost[i] < tree.cost[best]):
                     if best < 0:
                         found_at = deadline.elapsed()
