@@ -21,6 +21,8 @@ BUILTIN = {
     "rrt": (".ompl_rrt", "OMPLRRT"),
     "sst": (".sst", "SST"),
     "rrt-uniform": (".rrt_uniform", "UniformRRT"),
+    "dp": (".dp", "DP"),
+    "ditree": (".ditree", "DiTree"),
 }
 
 for _name, (_mod, _cls) in BUILTIN.items():

@@ -1,0 +1,97 @@
+"""DP: the standalone diffusion-policy baseline (the paper's "MPC planner", FACTS §8).
+
+Closed-loop rollouts of the flow-matching policy from the start, always conditioned on the goal,
+re-sampled every ``execute_steps`` actions. A rollout that collides (checked at every step) or runs
+past ``max_steps`` is abandoned and a new one starts from the start, until a rollout reaches the
+goal or the budget runs out. ``parallel_rollouts`` rollouts advance in lock-step so that one
+batched policy call serves them all (the paper ran one at a time); each is independent, so the
+first to reach the goal is the answer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
+from .tree import finish_path
+
+
+@dataclass
+class DPConfig:
+    """DP's tunables."""
+
+    execute_steps: int = param(8, "actions executed per policy call (paper: 8)")
+    max_steps: int = param(4000, "steps before a rollout is abandoned and restarted (paper: 500 "
+                                 "policy calls = 4,000 steps)")
+    parallel_rollouts: int = param(8, "rollouts advanced together in one batched policy call")
+    euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
+    checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
+
+
+class DP:
+    """Repeated goal-conditioned policy rollouts from the start."""
+
+    name = "dp"
+
+    def __init__(self, **params):
+        self.cfg = DPConfig(**params)
+        if self.cfg.parallel_rollouts < 1 or self.cfg.execute_steps < 1 or self.cfg.max_steps < 1:
+            raise ValueError("parallel_rollouts, execute_steps and max_steps must be >= 1")
+        self._samplers: dict[str, object] = {}
+
+    def _sampler(self, robot: str):
+        if robot not in self._samplers:
+            from .learning.sampler import FlowSampler
+            c = self.cfg
+            self._samplers[robot] = FlowSampler(checkpoint=c.checkpoint or None, robot=robot, goal_bias=1.0,
+                                                execute_steps=c.execute_steps, edge_steps=c.execute_steps,
+                                                euler_steps=c.euler_steps)
+        return self._samplers[robot]
+
+    def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        sampler = self._sampler(problem.robot.name)
+        deadline = Deadline(budget_s)
+        rng = np.random.default_rng(seed)
+        timer = PhaseTimer()
+        c = self.cfg
+        R, E = c.parallel_rollouts, c.execute_steps
+        states = np.tile(problem.start, (R, 1))
+        prev = np.zeros((R, problem.action_dim))
+        history: list[list[np.ndarray]] = [[] for _ in range(R)]
+        steps = np.zeros(R, dtype=np.intp)
+        rollouts, calls, winner = R, 0, None
+        while not deadline.expired():
+            with timer("sampling"):
+                actions = sampler.sample(problem, states, np.tile(problem.goal, (R, 1)), prev, rng)
+            calls += 1
+            with timer("propagation"):
+                traj = problem.propagate(states, actions)
+            with timer("collision"):
+                bad = ~problem.is_valid(traj[:, 1:])
+                goal = problem.goal_reached(traj[:, 1:])
+            for r in range(R):
+                fb = int(np.argmax(bad[r])) if bad[r].any() else E
+                fg = int(np.argmax(goal[r])) if goal[r].any() else E
+                if fg < fb:
+                    history[r].append(actions[r, :fg + 1])
+                    winner = r
+                    break
+                if fb < E or steps[r] + E >= c.max_steps:  # restart this rollout from the start
+                    states[r], prev[r], steps[r] = problem.start, 0.0, 0
+                    history[r] = []
+                    rollouts += 1
+                    continue
+                history[r].append(actions[r])
+                states[r], prev[r] = traj[r, -1], actions[r, -1]
+                steps[r] += E
+            if winner is not None:
+                break
+        common = dict(iterations=calls, tree_size=0, time_split=dict(timer.totals), params=params_dict(c),
+                      implementation="ditree DP (flow policy rollouts)", extra={"rollouts": rollouts})
+        if winner is None:
+            return PlanResult.failure(problem, **common)
+        return finish_path(problem, np.concatenate(history[winner], axis=0), deadline.elapsed(), common)
