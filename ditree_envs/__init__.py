@@ -9,8 +9,16 @@ from __future__ import annotations
 from .maze import MapError, Maze, builtin_map_names
 from .problem import PlanningProblem, Robot
 from .registration import car_env_ids, register_envs
-from .scenarios import (TEST_ORDER, TRAIN_MAP, VALIDATION_ORDER, Scenario, get_scenario,
-                        read_scenario_file, scenario_split, scenarios)
+from .scenarios import (
+                        TEST_ORDER,
+                        TRAIN_MAP,
+                        VALIDATION_ORDER,
+                        Scenario,
+                        get_scenario,
+                        read_scenario_file,
+                        scenario_split,
+                        scenarios,
+)
 
 __all__ = [
     "MapError", "Maze", "builtin_map_names", "PlanningProblem", "Robot", "Scenario", "get_scenario",

@@ -10,10 +10,11 @@ from __future__ import annotations
 import csv
 import os
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Sequence, Union
+from typing import Union
 
 import numpy as np
 
@@ -122,7 +123,7 @@ class Maze:
         object.__setattr__(self, "_padded", padded)
 
     @classmethod
-    def load(cls, source: MapLike, cell_size: float = 1.0, name: str | None = None) -> "Maze":
+    def load(cls, source: MapLike, cell_size: float = 1.0, name: str | None = None) -> Maze:
         """Load a map from a CSV path, a built-in map name (``"boxes"``) or a list of lists."""
         if name is None:
             name = Path(str(source)).stem if isinstance(source, (str, os.PathLike)) else "<custom>"
@@ -196,7 +197,7 @@ class Maze:
         """All free cells as an [N, 2] array of (row, col)."""
         return np.argwhere(self.grid == 0)
 
-    def scaled(self, cell_size: float) -> "Maze":
+    def scaled(self, cell_size: float) -> Maze:
         """The same grid with another cell size (the ant uses 4 m cells)."""
         return Maze(self.grid, float(cell_size), self.name)
 

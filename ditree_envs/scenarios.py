@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .maze import Maze, MapError
+from .maze import MapError, Maze
 
 TRAIN_MAP = "D4RL_large"
 

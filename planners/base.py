@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -66,7 +67,7 @@ class PlanResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def failure(cls, problem: PlanningProblem, **kw) -> "PlanResult":
+    def failure(cls, problem: PlanningProblem, **kw) -> PlanResult:
         return cls(False, np.zeros((0, problem.state_dim)), np.zeros((0, problem.action_dim)), **kw)
 
 
@@ -104,11 +105,11 @@ class PhaseTimer:
         self._phase = ""
         self._t0 = 0.0
 
-    def __call__(self, phase: str) -> "PhaseTimer":
+    def __call__(self, phase: str) -> PhaseTimer:
         self._phase = phase
         return self
 
-    def __enter__(self) -> "PhaseTimer":
+    def __enter__(self) -> PhaseTimer:
         self._t0 = time.perf_counter()
         return self
 

@@ -12,9 +12,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..maze import MapLike, Maze, MapError
+from ..maze import MapError, MapLike, Maze
 from ..problem import PlanningProblem
-from ..render import ROBOT, GOAL, TopDown
+from ..render import GOAL, ROBOT, TopDown
 from ..scenarios import TRAIN_MAP, get_scenario
 from . import dynamics
 from .robot import CAR, DISC_OFFSET, DISC_RADIUS

@@ -118,7 +118,8 @@ def test_car_collision_matches_brute_force(x, y, psi):
     maze = Maze.load(MAP)
     got = bool(CAR.in_collision(maze, np.array([[x, y, psi, 0, 0, 0]]))[0])
     c, s = np.cos(psi) * DISC_OFFSET, np.sin(psi) * DISC_OFFSET
-    ref = _brute_force_disc(maze, x + c, y + s, DISC_RADIUS) or _brute_force_disc(maze, x - c, y - s, DISC_RADIUS)
+    ref = (_brute_force_disc(maze, x + c, y + s, DISC_RADIUS)
+           or _brute_force_disc(maze, x - c, y - s, DISC_RADIUS))
     if got != ref:
         # the sampled disc can miss a wall the exact test sees only within the sampling gap
         gap = DISC_RADIUS * (1 - np.cos(np.pi / 180)) + DISC_RADIUS / 24 + 1e-6
@@ -166,5 +167,6 @@ def test_compiled_kernels_match_numpy_references():
     maze = Maze.load(MAP)
     chk = DiscChecker(maze, DISC_RADIUS)
     pts = rng.uniform(-3.5, 3.5, (20000, 2))
-    np.testing.assert_array_equal(chk.collides(pts[:, 0], pts[:, 1]), chk.collides_numpy(pts[:, 0], pts[:, 1]))
+    px, py = pts[:, 0], pts[:, 1]
+    np.testing.assert_array_equal(chk.collides(px, py), chk.collides_numpy(px, py))
     assert chk.collides(np.float64(0.0), np.float64(0.0)).shape == ()
