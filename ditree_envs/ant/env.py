@@ -118,7 +118,9 @@ class AntMazeEnv(gym.Env):
             "desired_goal": inner_obs["desired_goal"],
             "local_map": spaces.Box(0.0, 1.0, (n, n), np.float32),
         })
-        assert self.observation_space["observation"].shape == (STATE_DIM - 2,)
+        if inner_obs["observation"].shape != (STATE_DIM - 2,):
+            raise RuntimeError(f"gymnasium-robotics' ant observation is {inner_obs['observation'].shape}, "
+                               f"expected ({STATE_DIM - 2},)")
         self.action_space = self._inner.action_space
         self._state_size = mujoco.mj_stateSize(self.model, _INTEGRATION)
         self._goal = np.zeros(2)
@@ -127,6 +129,7 @@ class AntMazeEnv(gym.Env):
         self._heading = 0.0
         self._done = False
         self._drawer: TopDown | None = None
+        self._drawer_scale: float | None = None
         self._renderer = None
         self._camera = None
         self._gl_failed = False
@@ -208,8 +211,9 @@ class AntMazeEnv(gym.Env):
 
     def render_top_down(self, px_per_m: float | None = None) -> np.ndarray:
         """A GL-free top-down image: walls, the goal disc (1.8 m), the torso disc and the torso."""
-        if self._drawer is None or (px_per_m and self._drawer.px_per_m != px_per_m):
+        if self._drawer is None or self._drawer_scale != px_per_m:
             self._drawer = TopDown(self.maze, px_per_m=px_per_m)
+            self._drawer_scale = px_per_m
         d = self._drawer
         img = d.canvas()
         d.disc(img, self._goal, ANT.goal_tolerance, GOAL, alpha=0.6)

@@ -13,11 +13,11 @@ does after ``reset`` or ``set_state(29-D)``; so an action sequence replays bit f
 
 Walls: ``AntRobot()`` simulates the ant on the open floor, ``AntRobot(maze)`` in the maze world
 of the env, walls included as MuJoCo boxes. The two agree bit for bit until the ant touches a
-wall, and it cannot touch one without the 1.2 m torso disc overlapping it first (the legs reach
-at most about 1.18 m from the torso centre), i.e. on every valid prefix. Walls cost a lot with
-the ant's RK4 integrator (one ``mj_step`` scales with the number of geoms: 1.8x slower on the
-7x13 Race map, 3x on the 31x31 Huge map), so planners use the open-floor model and the
-maze-world model is there for checks that want physical walls.
+wall, and it cannot touch one without the 1.2 m torso disc overlapping it first (within the joint
+limits no leg reaches more than 1.17 m from the torso centre), i.e. on every valid prefix. Walls
+cost a lot with the ant's RK4 integrator (one ``mj_step`` grows with the number of geoms: 1.7x
+slower on the 7x13 Race map, 2.5x on the 31x31 Huge map), so planners use the open-floor model
+and the maze-world model is there for checks that want physical walls.
 """
 
 from __future__ import annotations

@@ -171,7 +171,8 @@ def test_propagate_is_stateless_and_batched():
     np.testing.assert_array_equal(copy.propagate(starts, acts), full)
 
 
-def test_diverging_simulation_becomes_invalid():
+def test_diverging_simulation_becomes_invalid(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its instability warning to ./MUJOCO_LOG.TXT
     s = ANT.start_state((0.0, 0.0))
     s[15:] = 1e6
     out = ANT.propagate(s[None], np.zeros((1, 3, 8)))[0]
