@@ -1,0 +1,104 @@
+"""Figures: one trial's tree and path on its map, and the success-rate-vs-time curve.
+
+Uses matplotlib's object API with the Agg canvas (no pyplot, no global backend switch), so that
+plotting works in worker processes and headless machines alike.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+#: One colour per planner, in the order planners first appear.
+PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+           "#bcbd22", "#17becf"]
+
+
+def _figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(width, height), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    return buf.getvalue()
+
+
+def trial_png(problem: PlanningProblem, path_states: np.ndarray | None, tree: np.ndarray | None,
+              row: dict[str, Any]) -> bytes:
+    """The map, the planner's tree (``[E, 2, 2]`` planar edges), the validated path, start and goal."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Circle
+
+    maze = problem.maze
+    h, w = maze.shape
+    scale = 7.0 / max(h, w)
+    fig = _figure(max(3.0, w * scale) + 0.5, max(3.0, h * scale) + 0.7)
+    ax = fig.add_subplot(1, 1, 1)
+    xmin, xmax, ymin, ymax = maze.bounds
+    ax.imshow(maze.grid, cmap="Greys", vmin=0, vmax=1.4, extent=(xmin, xmax, ymin, ymax),
+              origin="upper", interpolation="nearest")
+    if tree is not None and len(tree):
+        edges = np.asarray(tree, dtype=float).reshape(-1, 2, 2)
+        ax.add_collection(LineCollection(edges, colors="#4a90d9", linewidths=0.4, alpha=0.6))
+    if path_states is not None and len(path_states):
+        xy = problem.robot.position(path_states)
+        colour = "#d62728" if row.get("valid") is False else "#2ca02c"
+        ax.plot(xy[:, 0], xy[:, 1], color=colour, linewidth=1.8)
+    start = problem.robot.position(problem.start)
+    ax.plot(start[0], start[1], marker="o", color="#1f3b73", markersize=6)
+    ax.add_patch(Circle(tuple(problem.goal), problem.goal_tolerance, color="#2ca02c", alpha=0.45))
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    t = row.get("time_to_solution_s")
+    when = f", {t:.2f} s" if row.get("success") and t is not None else ""
+    ax.set_title(f"{row.get('planner')} on {row.get('scenario')} #{row.get('trial')}: "
+                 f"{row.get('status')}{when}", fontsize=9)
+    ax.tick_params(labelsize=7)
+    return _png(fig)
+
+
+def success_curve_png(curves: Sequence[tuple[str, np.ndarray, int]], time_limit_s: float,
+                      title: str, paper: dict[str, float] | None = None) -> bytes:
+    """Empirical CDF of time to first solution per planner (log time axis, failures never count).
+
+    Args:
+        curves: ``(planner, sorted solution times of the successful trials, number of trials)``.
+        time_limit_s: right end of the axis (the budget).
+        paper: optional paper success rates (%) at 120 s to mark, by planner.
+    """
+    fig = _figure(6.4, 4.2)
+    ax = fig.add_subplot(1, 1, 1)
+    t_min = time_limit_s / 1000.0
+    for times, _ in [(c[1], c[2]) for c in curves]:
+        if len(times):
+            t_min = min(t_min, max(float(np.min(times)), 1e-4))
+    for i, (name, times, n) in enumerate(curves):
+        colour = PALETTE[i % len(PALETTE)]
+        ts = np.sort(np.asarray(times, dtype=float))
+        xs = np.concatenate([[t_min], ts, [time_limit_s]])
+        ys = np.concatenate([[0.0], np.arange(1, len(ts) + 1) / max(n, 1), [len(ts) / max(n, 1)]]) * 100
+        ax.step(xs, ys, where="post", color=colour, linewidth=1.8, label=f"{name} ({len(ts)}/{n})")
+        if paper and name in paper and time_limit_s >= 120:
+            ax.plot([120.0], [paper[name]], marker="x", color=colour, markersize=9, mew=2)
+    if paper and time_limit_s >= 120 and any(c[0] in paper for c in curves):
+        ax.plot([], [], "kx", label="paper, 120 s")
+    ax.set_xscale("log")
+    ax.set_xlim(t_min, time_limit_s)
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("planning time budget [s]")
+    ax.set_ylabel("trials solved [%]")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    return _png(fig)
