@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from .maze import MapError, Maze, builtin_map_names
 from .problem import PlanningProblem, Robot
-from .registration import car_env_ids, register_envs
+from .registration import ant_env_ids, car_env_ids, register_envs
 from .scenarios import (
                         TEST_ORDER,
                         TRAIN_MAP,
@@ -23,7 +23,7 @@ from .scenarios import (
 __all__ = [
     "MapError", "Maze", "builtin_map_names", "PlanningProblem", "Robot", "Scenario", "get_scenario",
     "read_scenario_file", "scenario_split", "scenarios", "TEST_ORDER", "VALIDATION_ORDER",
-    "TRAIN_MAP", "register_envs", "car_env_ids",
+    "TRAIN_MAP", "register_envs", "car_env_ids", "ant_env_ids",
 ]
 __version__ = "0.1.0"
 
