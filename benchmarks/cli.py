@@ -177,6 +177,18 @@ def _resolve_planners(args, registered: list[str]) -> tuple[list[str], bool]:
     return list(dict.fromkeys(names)), True
 
 
+def _check_problems(robot: str, scenarios) -> None:
+    """Build each scenario's problem once here (the validator needs them too): a missing robot
+    dependency or a broken map stops the run before it starts, not trial by trial."""
+    from .runner import make_problem, trial_seed
+    for sc in scenarios:
+        try:
+            make_problem(robot, sc, trial_seed(sc.name, 0))
+        except Exception as exc:  # noqa: BLE001
+            raise UsageError(f"cannot build the {robot} problem of scenario {sc.name!r}: "
+                             f"{type(exc).__name__}: {exc}") from None
+
+
 def _default_out(robot: str) -> Path:
     return Path("ditree-bench-results") / f"{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -215,7 +227,8 @@ def cmd_run(args) -> int:
     planners, explicit = _resolve_planners(args, registered)
     params = _planner_params(args.param, planners)
 
-    probes = probe_planners(planners, params, plugins, workers=args.workers)
+    _check_problems(args.robot, scenarios)
+    probes = probe_planners(planners, params, plugins, workers=args.workers, robot=args.robot)
     usable, planner_params = [], {}
     for name in planners:
         pr = probes[name]

@@ -35,6 +35,7 @@ PAPER_SUCCESS_120S: dict[str, dict[str, float]] = {
     "car": {"ditree": 73.3, "dp": 46.0, "rrt": 45.0, "sst": 47.3},
     "ant": {"ditree": 35.7, "dp": 7.3, "rrt": 0.0, "sst": 0.0},
 }
+PAPER_ORDER = ("rrt", "sst", "dp", "ditree")
 BUDGETS_S = (1.0, 5.0, 10.0, 30.0, 60.0, 120.0)
 ROBOT_TITLES = {"car": "CarMaze", "ant": "AntMaze"}
 Z95 = 1.959963984540054
@@ -252,10 +253,10 @@ def _ordered(values: Sequence[str], preferred: Sequence[str] = ()) -> list[str]:
     return first + [v for v in seen if v not in first]
 
 
-def _robot_sections(robot: str, rows: list[dict], reference: str,
-                    figures: dict[str, bytes], plots_dir: Path | None) -> list[Section]:
+def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[str, bytes],
+                    plots_dir: Path | None, planner_order: Sequence[str] = ()) -> list[Section]:
     title = ROBOT_TITLES.get(robot, robot)
-    planners = _ordered([r["planner"] for r in rows])
+    planners = _ordered([r["planner"] for r in rows], planner_order)
     scenarios = _ordered([r["scenario"] for r in rows], TEST_ORDER + VALIDATION_ORDER)
     cells = {(p, s): Cell(p, s) for p in planners for s in scenarios}
     overall = {p: Cell(p, "all") for p in planners}
@@ -324,7 +325,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str,
     sections.append(Section(f"{title}: per planner", table=Table(
         ["Planner", "Trials", "Solved", "Success (95 % CI)", "Time mean ± std", "Median time [95 % CI]",
          "Invalid", "Timeouts", "Crashes", "Late"], body,
-        "Median time to solution counts failures as +∞ (∞ when under half the trials succeed); "
+        "Median time to solution counts failures as +∞ (∞ unless more than half the trials succeed); "
         f"its interval is a {N_BOOTSTRAP}-sample percentile bootstrap over trials.")))
 
     # success against budget
@@ -447,9 +448,13 @@ def build_report(out_dir: str | Path, reference: str = "rrt") -> Report:
     figures: dict[str, bytes] = {}
     sections: list[Section] = []
     robots = _ordered([r["robot"] for r in rows], ["car", "ant"])
+    # planners in the order the runs named them, then the paper's order, then as they appear
+    order = [p for run in read_sidecar(out_dir).get("runs", [])
+             for p in (run.get("config") or {}).get("planners", [])]
+    order = list(dict.fromkeys(order + list(PAPER_ORDER)))
     for robot in robots:
         sub = [r for r in rows if r["robot"] == robot]
-        sections += _robot_sections(robot, sub, reference, figures, out_dir / "plots")
+        sections += _robot_sections(robot, sub, reference, figures, out_dir / "plots", order)
     info = _run_info(out_dir)
     if info is not None:
         sections.append(info)

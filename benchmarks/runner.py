@@ -302,15 +302,19 @@ def _child_main(conn, spec: TrialSpec, log_path: str | None, mode: str) -> None:
 _CONTEXT = None
 
 
-def _mp_context():
-    """A fork-server context (spawn where there is none), with warm preloaded modules."""
+def _mp_context(robot: str | None = None):
+    """A fork-server context (spawn where there is none), with warm preloaded modules.
+
+    The server starts at the first trial; the robot's env module is preloaded when known then.
+    """
     global _CONTEXT
     if _CONTEXT is None:
         for var in THREAD_VARS:
             os.environ[var] = "1"
         if "forkserver" in mp.get_all_start_methods():
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(PRELOAD)
+            extra = [ROBOT_ENVS[robot].split(":")[0]] if robot in ROBOT_ENVS else []
+            ctx.set_forkserver_preload(list(dict.fromkeys(PRELOAD + extra)))
         else:
             ctx = mp.get_context("spawn")
         _CONTEXT = ctx
@@ -382,13 +386,14 @@ class _TrialProcess:
 
 
 def run_isolated(specs: list[TrialSpec], workers: int, on_outcome: Callable[[TrialSpec, dict], None], *,
-                 mode: str = "trial", tick: Callable[[int], None] | None = None) -> None:
+                 mode: str = "trial", tick: Callable[[int], None] | None = None,
+                 robot: str | None = None) -> None:
     """Run each spec in its own process, at most ``workers`` at a time, hard-killing overruns.
 
     ``on_outcome(spec, outcome)`` is called in this process as each trial ends; ``tick(n_running)``
     about once a second (for a live progress bar).
     """
-    ctx = _mp_context()
+    ctx = _mp_context(robot or next((s.robot for s in specs if s.robot), None))
     pending = deque(specs)
     running: list[_TrialProcess] = []
     try:
@@ -439,6 +444,15 @@ def _problem_for(spec: TrialSpec) -> PlanningProblem:
             _PROBLEMS.clear()
         _PROBLEMS[key] = make_problem(spec.robot, spec.scenario, spec.seed)
     return _PROBLEMS[key]
+
+
+def _plot_into(files: dict[str, bytes], stem: str, spec: TrialSpec, path, tree, row: dict) -> None:
+    """Add the trial's PNG to ``files``; a plotting error is logged, never fatal."""
+    from .plots import trial_png
+    try:
+        files[f"plots/{stem}.png"] = trial_png(_problem_for(spec), path, tree, row)
+    except Exception:  # noqa: BLE001
+        files[f"logs/{stem}.plot-error.txt"] = traceback.format_exc().encode()
 
 
 def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[str, bytes]]:
@@ -512,25 +526,34 @@ def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[s
         else:
             row["status"] = "failed"
         if spec.plot:
-            from .plots import trial_png
             path = validation.states if validation is not None else None
-            files[f"plots/{stem}.png"] = trial_png(_problem_for(spec), path, res.get("tree"), row)
+            _plot_into(files, stem, spec, path, res.get("tree"), row)
     else:
         row["status"] = "crash"
         row["error"] = f"unexpected outcome {kind!r}"
-    if spec.plot and "plots/" + stem + ".png" not in files:
-        from .plots import trial_png
-        files[f"plots/{stem}.png"] = trial_png(_problem_for(spec), None, None, row)
+    if spec.plot and f"plots/{stem}.png" not in files:
+        _plot_into(files, stem, spec, None, None, row)
     if outcome.get("log", "").strip():
         files[f"logs/{stem}.log"] = outcome["log"].encode()
     return row, files
+
+
+def finish_trial_safely(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """:func:`finish_trial`, but a failure of the harness itself costs this trial only."""
+    try:
+        return finish_trial(spec, outcome)
+    except Exception as exc:  # noqa: BLE001
+        row = crash_row(spec, f"harness: could not finish the trial: {type(exc).__name__}: {exc}")
+        row.update(trial_wall_s=outcome.get("trial_wall_s"), setup_s=outcome.get("setup_s"),
+                   host=outcome.get("host"))
+        return row, {f"logs/{_artefact_stem(spec)}.harness.txt": traceback.format_exc().encode()}
 
 
 def execute_trial(spec: TrialSpec) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Run one isolated trial and finish it here (the body of a Ray task)."""
     box: list[dict] = []
     run_isolated([spec], 1, lambda _s, out: box.append(out))
-    return finish_trial(spec, box[0])
+    return finish_trial_safely(spec, box[0])
 
 
 def crash_row(spec: TrialSpec, error: str) -> dict[str, Any]:
@@ -554,7 +577,7 @@ class ProbeResult:
 
 
 def probe_planners(names: list[str], params: dict[str, dict], plugins: tuple[str, ...] = (),
-                   workers: int = 1) -> dict[str, ProbeResult]:
+                   workers: int = 1, robot: str | None = None) -> dict[str, ProbeResult]:
     """Build each planner once in a throw-away process: finds missing optional dependencies
     without importing them into the harness, and reads the parameters each one runs with."""
     specs = [TrialSpec("", n, None, 0, 0, 1.0, 1.0, dict(params.get(n, {})), tuple(plugins),
@@ -571,7 +594,7 @@ def probe_planners(names: list[str], params: dict[str, dict], plugins: tuple[str
         else:
             out[spec.planner] = ProbeResult(spec.planner, False, error=f"building it failed ({kind})")
 
-    run_isolated(specs, max(1, workers), done, mode="probe")
+    run_isolated(specs, max(1, workers), done, mode="probe", robot=robot)
     return out
 
 
@@ -746,7 +769,7 @@ def run_benchmark(cfg: BenchConfig, *, progress: bool = True) -> dict[str, int]:
                 state = {"running": 0}
 
                 def on_outcome(spec: TrialSpec, outcome: dict) -> None:
-                    row, files = finish_trial(spec, outcome)
+                    row, files = finish_trial_safely(spec, outcome)
                     on_result(row, files, state["running"])
 
                 def tick(n: int) -> None:

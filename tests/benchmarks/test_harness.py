@@ -285,6 +285,17 @@ def test_bad_arguments_give_clear_errors(args, message, capsys, tmp_path):
     assert not (tmp_path / "o" / "results.csv").exists()
 
 
+def test_a_scenario_that_cannot_be_built_stops_the_run(tmp_path, scenario_file, capsys):
+    bad = scenario_file.parent / "walled.csv"
+    bad.write_text("scenario_name,maze_name,start_row,start_col,start_deg,goal_row,goal_col\n"
+                   "Walled,open,0,0,0,2,9\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["--plugin", PLUGIN, "--planners", "toy-straight", "--scenario-file", str(bad),
+              "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    assert "scenario 'Walled'" in capsys.readouterr().err
+
+
 def test_report_and_export_need_a_results_folder(tmp_path, capsys):
     for argv in (["report", str(tmp_path)], ["export", str(tmp_path), "--ompl-log", str(tmp_path / "x.log")]):
         with pytest.raises(SystemExit) as exc:
