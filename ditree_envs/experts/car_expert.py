@@ -31,7 +31,9 @@ One episode is planned in four steps (all per episode, cheap):
 Many episodes run in lock-step: each step computes the actions of all active episodes with
 numpy and calls :func:`ditree_envs.car.dynamics.propagate` once, then checks every new state with
 the project's collision test (:meth:`CarRobot.in_collision`). An episode ends on reaching the goal
-disc (success), on a collision or after ``max_steps`` steps (both dropped, with the reason).
+disc (success), on a collision or after ``max_steps`` steps (both dropped, with the reason); a
+successful episode whose footprint came closer than ``min_clearance`` to a wall is dropped too
+("clearance"), so the data keeps a safety margin.
 """
 
 from __future__ import annotations
@@ -83,6 +85,7 @@ class CarExpertConfig:
     aligned_start_prob: float = 0.7                    # else the start heading is uniform
     heading_noise_deg: float = 20.0                    # std around the first path direction
     min_path_cells: int = 3                            # grid steps between start and goal
+    min_clearance: float = 0.03                        # m; closer episodes are dropped
     wall_penalty: float = 0.5                          # extra cost of cells next to a wall
     path_jitter: float = 0.05                          # random cell-cost jitter (tie breaking)
 
@@ -96,6 +99,8 @@ class CarExpertConfig:
             raise ValueError("corner_radius above 0.5 m leaves the corner cell")
         if self.min_path_cells < 1:
             raise ValueError("min_path_cells must be >= 1")
+        if self.min_clearance < 0.0:
+            raise ValueError("min_clearance must be >= 0")
 
 
 @dataclass
@@ -130,7 +135,8 @@ class CarEpisode:
     states: np.ndarray
     actions: np.ndarray
     goal: np.ndarray             # world (x, y) of the goal cell centre
-    status: str                  # "success", "collision" or "timeout"
+    status: str                  # "success", "collision", "timeout" or "clearance"
+    min_clearance: float         # smallest footprint clearance to the walls over the states [m]
 
     @property
     def steps(self) -> int:
@@ -458,7 +464,7 @@ def _controller_step(state: np.ndarray, rows: np.ndarray, ref_xy: np.ndarray, re
 _PARAM_KEYS = ("lookahead", "lookahead_time", "steer_gain", "speed_gain")
 
 
-def rollout(maze: Maze, plans: list[EpisodePlan], max_steps: int,
+def rollout(maze: Maze, plans: list[EpisodePlan], max_steps: int, min_clearance: float = 0.0,
             on_finish: Callable[[int, str], None] | None = None) -> list[CarEpisode]:
     """Simulate ``plans`` in lock-step; one :func:`dynamics.propagate` call per step for all.
 
@@ -466,6 +472,8 @@ def rollout(maze: Maze, plans: list[EpisodePlan], max_steps: int,
         maze: the map every plan was made on.
         plans: episodes to run (their noise must hold at least ``max_steps`` rows).
         max_steps: steps after which an episode that has not reached its goal is a timeout.
+        min_clearance: a successful episode that came closer to a wall than this [m] gets the
+            status "clearance" (collision-free, but too close to keep).
         on_finish: called as ``on_finish(plan_index, status)`` when an episode ends.
 
     Returns:
@@ -491,6 +499,7 @@ def rollout(maze: Maze, plans: list[EpisodePlan], max_steps: int,
     states[:, 0] = np.stack([p.start_state for p in plans])
     status = np.array(["timeout"] * B, dtype=object)
     steps = np.full(B, max_steps)
+    clear = np.zeros(B)
 
     active = np.arange(B)
     cur = states[:, 0].copy()
@@ -509,8 +518,11 @@ def rollout(maze: Maze, plans: list[EpisodePlan], max_steps: int,
         done = hit | reached
         if done.any():
             for b, h in zip(active[done], hit[done]):
-                status[b] = "collision" if h else "success"
                 steps[b] = t + 1
+                status[b] = "collision"
+                if not h:
+                    clear[b] = float(CAR.clearance(maze, states[b, :t + 2]).min())
+                    status[b] = "success" if clear[b] >= min_clearance else "clearance"
                 if on_finish is not None:
                     on_finish(int(b), status[b])
             keep = ~done
@@ -523,7 +535,7 @@ def rollout(maze: Maze, plans: list[EpisodePlan], max_steps: int,
         for b in active:
             on_finish(int(b), "timeout")
     return [CarEpisode(p, states[b, :steps[b] + 1].copy(), actions[b, :steps[b]].copy(), goals[b],
-                       str(status[b])) for b, p in enumerate(plans)]
+                       str(status[b]), float(clear[b])) for b, p in enumerate(plans)]
 
 
 def generate(maze: Maze, n_episodes: int, seed: int, config: CarExpertConfig | None = None,
@@ -545,8 +557,8 @@ def generate(maze: Maze, n_episodes: int, seed: int, config: CarExpertConfig | N
         batch_size: episodes simulated in lock-step.
         max_attempts: give up (RuntimeError) after this many attempts; default ``3 n + 100``.
         report: filled in with attempts, kept, steps and drop reasons as the run goes.
-        progress: called with the status ("success", "collision", "timeout") of every attempt as
-            it ends (a few attempts of the last batch may be simulated but not counted).
+        progress: called with the status ("success", "collision", "timeout", "clearance") of
+            every attempt as it ends (a few attempts of the last batch may be simulated but not counted).
 
     Raises:
         ValueError: ``n_episodes``, ``max_steps`` or ``batch_size`` below 1.
@@ -569,7 +581,7 @@ def generate(maze: Maze, n_episodes: int, seed: int, config: CarExpertConfig | N
         n = min(batch_size, max_attempts - attempt, need + max(2, need // 20))
         plans = [plan_episode(maze, config, seed, attempt + i, max_steps, free, near) for i in range(n)]
         attempt += n
-        episodes = rollout(maze, plans, max_steps,
+        episodes = rollout(maze, plans, max_steps, config.min_clearance,
                            None if progress is None else (lambda _b, status: progress(status)))
         kept = []
         for ep in episodes:

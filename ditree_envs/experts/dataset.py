@@ -124,6 +124,7 @@ def car_episode_metadata(ep: CarEpisode, map_name: str) -> dict:
     """Flat episode attributes (``"expert/<name>"`` for the drawn parameters); Minari unflattens '/'."""
     meta = {"map_name": map_name, "attempt": int(ep.plan.attempt),
             "aligned_start": bool(ep.plan.aligned_start), "path_cells": np.asarray(ep.plan.path_cells),
+            "min_clearance": float(ep.min_clearance),
             "goal_xy": np.asarray(ep.goal, dtype=np.float64)}
     meta.update({f"expert/{k}": float(v) for k, v in ep.plan.params.items()})
     return meta
@@ -166,10 +167,11 @@ def _remove_stale(root: Path) -> None:
                 shutil.rmtree(d, ignore_errors=True)
 
 
-def compress_hdf5(path: Path, level: int = 4) -> None:
-    """Rewrite an HDF5 file with gzip + shuffle on every numeric array (h5py reads it transparently).
+def compress_hdf5(path: Path, level: int = 4, min_bytes: int = 1 << 16) -> None:
+    """Rewrite an HDF5 file with gzip + shuffle on every numeric array of ``min_bytes`` or more.
 
-    The 0/1 float32 local maps shrink about 50x; the file is replaced only when complete.
+    h5py (and so Minari) reads it transparently. The 0/1 float32 local maps shrink about 20x;
+    smaller arrays are copied as they are. The file is replaced only when complete.
     """
     import h5py
 
@@ -180,12 +182,13 @@ def compress_hdf5(path: Path, level: int = 4) -> None:
         for key, obj in src.items():
             if isinstance(obj, h5py.Group):
                 copy(obj, dst.create_group(key))
-                continue
-            kw = {}
-            if obj.ndim >= 1 and obj.size >= 16 and obj.dtype.kind in "fiub":
-                kw = {"compression": "gzip", "compression_opts": level, "shuffle": True, "chunks": True}
-            ds = dst.create_dataset(key, data=obj[()], maxshape=obj.maxshape, **kw)
-            ds.attrs.update(obj.attrs)
+            elif obj.ndim >= 1 and obj.nbytes >= min_bytes and obj.dtype.kind in "fiub":
+                chunks = (min(obj.shape[0], 256),) + obj.shape[1:]
+                ds = dst.create_dataset(key, data=obj[()], maxshape=obj.maxshape, chunks=chunks,
+                                        compression="gzip", compression_opts=level, shuffle=True)
+                ds.attrs.update(obj.attrs)
+            else:
+                src.copy(obj, dst, name=key)
 
     try:
         with h5py.File(path, "r") as src, h5py.File(tmp, "w") as dst:
@@ -236,27 +239,26 @@ def write_dataset(dataset_id: str, batches: Iterable[list[tuple[object, dict]]],
     try:
         with _minari_root(tmp_root):
             dataset = None
+            metas: list[dict] = []
             for batch in batches:
                 buffers = [b for b, _ in batch]
-                metas = [m for _, m in batch]
+                metas += [m for _, m in batch]
                 if dataset is None:
                     with warnings.catch_warnings():
                         warnings.filterwarnings("ignore", message=r".*is set to None", category=UserWarning)
                         dataset = minari.create_dataset_from_buffers(
                             dataset_id, buffers, env=env_spec, algorithm_name=algorithm_name,
                             author="ditree", description=description, data_format="hdf5")
-                    first = 0
                 else:
-                    first = dataset.storage.total_episodes
                     dataset.storage.update_episodes(buffers)
-                dataset.storage.update_episode_metadata(metas, range(first, first + len(metas)))
             if dataset is None:
                 raise DatasetError("no episodes to write")
-            if extra_metadata is not None:
-                dataset.storage.update_metadata({"ditree": extra_metadata()})
             if compress:
                 compress_hdf5(dataset.storage.data_path / "main_data.hdf5")
-                dataset.storage.update_metadata({"dataset_size": float(dataset.storage.get_size())})
+            # after compressing: the per-episode attributes are then written once
+            dataset.storage.update_episode_metadata(metas, range(len(metas)))
+            if extra_metadata is not None:
+                dataset.storage.update_metadata({"ditree": extra_metadata()})
             if finalize is not None:
                 finalize(tmp_root / dataset_id)
         if namespace is not None and namespace not in list_local_namespaces():

@@ -212,5 +212,7 @@ def test_drop_rate_is_low_and_reported(maze):
     assert report.attempts - report.kept == sum(report.dropped.values())
     assert report.as_dict()["drop_rate"] <= 0.1
     assert {ep.plan.aligned_start for ep in kept} == {True, False}   # both kinds of start occur
+    margin = ce.CarExpertConfig().min_clearance
     for ep in kept:
         assert not CAR.in_collision(maze, ep.states).any()
+        assert CAR.clearance(maze, ep.states).min() >= margin
