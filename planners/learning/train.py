@@ -128,7 +128,7 @@ def rollout(policy: FlowPolicy, problem, n: int, max_steps: int, execute: int,
 
     Each call plans a chunk from the current state and executes its first ``execute`` actions;
     every step is checked for collision and goal. Returns success and collision rates, the mean
-    best distance to the goal, and the mean steps to the goal over the successes.
+    best distance to the goal, and the mean steps to the goal over the successes (None if none).
     """
     states = np.repeat(problem.start[None], n, axis=0)
     prev = np.zeros((n, problem.action_dim))
@@ -166,7 +166,7 @@ def rollout(policy: FlowPolicy, problem, n: int, max_steps: int, execute: int,
         prev[idx] = acts[:, -1]
     return {"success": float(success.mean()), "collision": float(collided.mean()),
             "best_distance": float(best.mean()),
-            "steps_to_goal": float(np.nanmean(steps_to_goal)) if success.any() else float("nan")}
+            "steps_to_goal": float(np.nanmean(steps_to_goal)) if success.any() else None}
 
 
 def validate(model: FlowNet, norm: Normalization, robot: str, problems: dict, cfg: TrainConfig,
