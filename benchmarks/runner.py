@@ -243,13 +243,28 @@ def _peak_rss_mb() -> float:
         return float("nan")
 
 
-def _child_main(conn, spec: TrialSpec, log_path: str | None, mode: str) -> None:
+def _watch_lifeline(lifeline) -> None:
+    """Kill this process as soon as the supervisor is gone (its end of the pipe closes)."""
+    def watch() -> None:
+        try:
+            lifeline.recv()
+        except (EOFError, OSError):
+            pass
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    import threading
+    threading.Thread(target=watch, name="ditree-lifeline", daemon=True).start()
+
+
+def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str) -> None:
     """Body of a trial process: build the problem and the planner, plan, send the result.
 
-    SIGALRM's default action (terminate) backs up the supervisor's kill: it fires even while a
-    planner holds the GIL in C code, and even if the supervisor itself is gone.
+    The process kills itself when the supervisor dies (``lifeline``). SIGALRM's default action
+    (terminate) backs up the supervisor's kill: it fires even while a planner holds the GIL in
+    native code.
     """
     t0 = time.perf_counter()
+    _watch_lifeline(lifeline)
     _die_with_parent()
     if log_path:
         fd = os.open(log_path, os.O_WRONLY | os.O_APPEND)
@@ -329,11 +344,13 @@ class _TrialProcess:
         fd, self.log_path = tempfile.mkstemp(prefix="ditree-trial-", suffix=".log")
         os.close(fd)
         reader, writer = ctx.Pipe(duplex=False)
-        self.proc = ctx.Process(target=_child_main, args=(writer, spec, self.log_path, mode),
+        life_r, self.lifeline = ctx.Pipe(duplex=False)  # never written: closes when we die
+        self.proc = ctx.Process(target=_child_main, args=(writer, life_r, spec, self.log_path, mode),
                                 name=f"ditree-trial-{spec.planner}-{spec.trial}")
         self.t_start = time.monotonic()
         self.proc.start()
         writer.close()
+        life_r.close()
         self.conn = reader
         self.phase = "setup"
         self.deadline = self.t_start + spec.setup_timeout_s
@@ -367,6 +384,7 @@ class _TrialProcess:
             self.proc.kill()
             self.proc.join(10)
         self.conn.close()
+        self.lifeline.close()
         out = self.outcome or {"kind": "died", "exitcode": self.proc.exitcode, "phase": self.phase}
         out.setdefault("setup_s", self.setup_s)
         out["trial_wall_s"] = time.monotonic() - self.t_start

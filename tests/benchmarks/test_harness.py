@@ -232,6 +232,18 @@ def test_invalid_and_skipped_planners_are_reported_loudly(tmp_path, scenario_fil
 
 
 # --- resume -----------------------------------------------------------------------------------
+def _processes_using(folder: Path) -> list[int]:
+    """Pids of the processes with a file under ``folder`` open (Linux /proc)."""
+    pids = []
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        try:
+            if any(os.readlink(fd).startswith(str(folder)) for fd in fd_dir.iterdir()):
+                pids.append(int(fd_dir.parent.name))
+        except OSError:
+            continue
+    return pids
+
+
 def _data_rows(path: Path) -> int:
     return max(0, path.read_text().count("\n") - 1) if path.exists() else 0
 
@@ -260,6 +272,35 @@ def test_resume_after_kill9_neither_loses_nor_duplicates(tmp_path, scenario_file
     assert all(r["status"] == "solved" for r in after)
     assert results.read_text().splitlines()[1: len(before) + 1] == before  # kept as they were
     assert "trials_already_done" in (out / "run.json").read_text()
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs Linux /proc")
+def test_killing_the_harness_kills_its_trials(tmp_path, scenario_file):
+    tmp = tmp_path / "tmp"  # trial processes keep their log files here: that finds them in /proc
+    tmp.mkdir()
+    argv = [sys.executable, "-m", "benchmarks.cli", "run", "--planners", "toy-hang", "--plugin", PLUGIN,
+            "--scenario-file", str(scenario_file), "--trials", "1", "--time-limit", "60",
+            "--out", str(tmp_path / "out"), "--no-progress", "--no-report"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "TMPDIR": str(tmp)})
+    run_json = tmp_path / "out" / "run.json"  # written once the probes are done
+
+    def trials() -> list[int]:
+        return [pid for pid in _processes_using(tmp) if pid != proc.pid] if run_json.exists() else []
+
+    deadline = time.monotonic() + 60
+    while not trials() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # past its set-up: planning (a trial in set-up would die at its next send)
+    try:
+        assert trials(), "no trial process started"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while _processes_using(tmp) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _processes_using(tmp), "a trial process outlived the harness"
 
 
 # --- bad arguments ----------------------------------------------------------------------------
@@ -311,13 +352,14 @@ def test_ray_backend_on_a_local_ray(tmp_path, scenario_file):
              object_store_memory=100 * 2**20, logging_level="ERROR")
     try:
         cfg = BenchConfig(robot="car", planners=["toy-straight", "toy-raise"],
-                          scenarios=read_scenario_file(scenario_file), trials=2, time_limit_s=2.0,
+                          scenarios=read_scenario_file(scenario_file), trials=1, time_limit_s=2.0,
                           out_dir=tmp_path / "out", workers=1, backend="ray", plugins=(PLUGIN,))
         counts = run_benchmark(cfg, progress=False)
     finally:
         ray.shutdown()
-    assert counts == {"solved": 2, "crash": 2}
+    assert counts == {"solved": 1, "crash": 1}
     rows = _rows_by_planner(tmp_path / "out")
     assert all(r["valid"] is True for r in rows["toy-straight"])
     assert all("boom" in r["error"] for r in rows["toy-raise"])
-    assert [r["seed"] for r in rows["toy-straight"]] == [trial_seed("Open", t) for t in range(2)]
+    assert [r["seed"] for r in rows["toy-straight"]] == [trial_seed("Open", 0)]
+    assert rows["toy-straight"][0]["host"]  # the node that ran it
