@@ -319,12 +319,15 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
         lo, hi = wilson_interval(c.k, c.n)
         m, sd = _mean_std(c.times())
         med, mlo, mhi = bootstrap_median(c.times_with_failures())
-        body.append([p, c.n, c.k, f"{_fmt_pct(c.rate, 1)} {_fmt_ci(lo, hi, 1)}", _fmt_mean_std(m, sd),
-                     f"{_fmt_t(med)} [{_fmt_t(mlo)}, {_fmt_t(mhi)}]", c.count("invalid"), c.count("timeout"),
-                     c.count("crash"), c.count("late")])
+        line = [p, c.n, c.k, f"{_fmt_pct(c.rate, 1)} {_fmt_ci(lo, hi, 1)}", _fmt_mean_std(m, sd),
+                f"{_fmt_t(med)} [{_fmt_t(mlo)}, {_fmt_t(mhi)}]", c.count("invalid"), c.count("timeout"),
+                c.count("crash"), c.count("late")]
+        if show_paper:
+            line.append(f"{paper[p]:.1f}%" if p in paper else "–")
+        body.append(line)
     sections.append(Section(f"{title}: per planner", table=Table(
         ["Planner", "Trials", "Solved", "Success (95 % CI)", "Time mean ± std", "Median time [95 % CI]",
-         "Invalid", "Timeouts", "Crashes", "Late"], body,
+         "Invalid", "Timeouts", "Crashes", "Late"] + (["Paper (120 s)"] if show_paper else []), body,
         "Median time to solution counts failures as +∞ (∞ unless more than half the trials succeed); "
         f"its interval is a {N_BOOTSTRAP}-sample percentile bootstrap over trials.")))
 
