@@ -62,7 +62,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                    help=f"trials run at once (default {DEFAULT_WORKERS}); with --backend ray and no "
                         "--address, the CPUs of the local Ray")
     p.add_argument("--out", metavar="DIR", help="results folder; rerunning with the same folder resumes "
-                   "(default: ditree-bench-results/<robot>-<date>-<time>)")
+                   "(default: runs/bench-<robot>-<date>-<time>)")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
                    help="local process pool (default) or a Ray cluster")
     p.add_argument("--address", help="Ray cluster address (e.g. ray://head:10001 or auto); default: start "
@@ -190,7 +190,7 @@ def _check_problems(robot: str, scenarios) -> None:
 
 
 def _default_out(robot: str) -> Path:
-    return Path("ditree-bench-results") / f"{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return Path("runs") / f"bench-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 def cmd_run(args) -> int:

@@ -165,6 +165,13 @@ def _cell_text(c: Cell) -> str:
     return f"{_fmt_pct(c.rate)} {_fmt_ci(lo, hi)}{time}"
 
 
+def _html_cell(value: Any) -> str:
+    text = html.escape(str(value))
+    if text.startswith("**") and text.endswith("**") and len(text) > 4:
+        return f"<b>{text[2:-2]}</b>"
+    return text
+
+
 class Table:
     """A table rendered to both Markdown and HTML."""
 
@@ -184,7 +191,7 @@ class Table:
 
     def html(self) -> str:
         head = "".join(f"<th>{html.escape(str(h))}</th>" for h in self.headers)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>"
+        body = "".join("<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in r) + "</tr>"
                        for r in self.rows)
         note = f"<p class='note'>{html.escape(self.note)}</p>" if self.note else ""
         return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note}"
