@@ -150,14 +150,25 @@ def _run_car(args: argparse.Namespace) -> int:
 
 
 def _run_ant(args: argparse.Namespace) -> int:
-    raise CliError("the ant expert is not available yet (it has its own issue); only 'car' datasets "
-                   "can be generated for now")
+    from . import dataset as ds
+    from .ant_expert import generate_ant_dataset
+
+    try:
+        path, text = generate_ant_dataset(
+            args.episodes, seed=args.seed, dataset_id=args.dataset_id, force=args.force,
+            noise=args.noise, map_name=args.map, max_steps=args.max_steps, batch_size=args.batch_size,
+            stats_dir=args.stats_dir, progress=not args.no_progress)
+    except (ds.DatasetError, ValueError, RuntimeError) as exc:
+        raise CliError(str(exc)) from None
+    print(text, end="")
+    print(f"wrote {path.relative_to(ds.datasets_root())} to {path}; statistics in {path / 'stats'}")
+    return 0
 
 
 #: robot name -> (help line, default map, default max steps, generator entry)
 ROBOTS: dict[str, tuple[str, str, int, Callable[[argparse.Namespace], int]]] = {
     "car": ("expert CarMaze episodes (grid path + pure pursuit)", TRAIN_MAP, 1500, _run_car),
-    "ant": ("expert AntMaze episodes (not available yet)", TRAIN_MAP, 1000, _run_ant),
+    "ant": ("expert AntMaze episodes (cell-path waypoints + CPG trot gait)", TRAIN_MAP, 1000, _run_ant),
 }
 
 
@@ -193,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (help_line, default_map, max_steps, run) in ROBOTS.items():
         p = sub.add_parser(name, help=help_line)
         _add_generation_args(p, default_map, max_steps)
+        if name == "ant":
+            p.add_argument("--noise", type=float, default=0.2,
+                           help="action noise std (default 0.2, D4RL/Minari 'diverse'; 0 for none)")
         p.set_defaults(run=run)
     p = sub.add_parser("stats", help="print (and plot) the statistics of a dataset")
     p.add_argument("dataset_id")

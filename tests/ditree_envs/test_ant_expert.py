@@ -131,11 +131,16 @@ def test_dataset_round_trip(tmp_path, monkeypatch, maze):
     minari = pytest.importorskip("minari")
     pytest.importorskip("h5py")
     from ditree_envs.experts import dataset as ds
+    from ditree_envs.experts.cli import main
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     dataset_id = "test/antmaze-expert-v0"
-    path, text = ae.generate_ant_dataset(3, seed=2, dataset_id=dataset_id, max_steps=120, batch_size=3)
-    assert "expert success" in text and (path / "stats" / "stats.png").is_file()
+    rc = main(["ant", "--episodes", "3", "--seed", "2", "--dataset-id", dataset_id, "--max-steps", "120",
+               "--batch-size", "3", "--no-progress"])
+    assert rc == 0
+    path = ds.datasets_root() / dataset_id
+    assert "expert success" in (path / "stats" / "stats.txt").read_text()
+    assert (path / "stats" / "stats.png").is_file()
     data = minari.load_dataset(dataset_id)
     assert data.total_episodes == 3
     meta = data.storage.metadata["ditree"]
@@ -152,3 +157,4 @@ def test_dataset_round_trip(tmp_path, monkeypatch, maze):
         assert ep.terminations[-1] or ep.truncations[-1]
     with pytest.raises(ds.DatasetExistsError):
         ae.generate_ant_dataset(1, seed=2, dataset_id=dataset_id, max_steps=20)
+    assert main(["ant", "--episodes", "1", "--dataset-id", dataset_id, "--no-progress"]) == 1
