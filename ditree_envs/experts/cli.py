@@ -4,10 +4,11 @@ Usage::
 
     ditree-dataset car --episodes 3000 --seed 0            # -> ditree/carmaze-train-expert-v0
     ditree-dataset car --episodes 50 --seed 1 --dataset-id me/car-small-v0 --force
+    ditree-dataset ant --episodes 500 --seed 0            # -> ditree/antmaze-train-expert-v0
     ditree-dataset stats ditree/carmaze-train-expert-v0 [--stats-dir DIR]
 
-One subcommand per robot; each is registered in :data:`ROBOTS` with its own generator, so adding
-the ant means adding one entry. Datasets go to ``$MINARI_DATASETS_PATH`` (default
+One subcommand per robot (``car``, ``ant``); each is an entry of :data:`ROBOTS` with its own
+generator and the shared generation arguments, so another robot is one more entry. Datasets go to ``$MINARI_DATASETS_PATH`` (default
 ``~/.minari/datasets``) and load with ``minari.load_dataset(id)``. The statistics (``stats.txt``
 and ``stats.png``) are written into the dataset's folder, and also into ``--stats-dir`` if given.
 """
@@ -185,6 +186,11 @@ def _run_stats(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     except FileNotFoundError:
         raise CliError(f"no dataset {args.dataset_id!r} under {ds.datasets_root()}") from None
+    robot = (data.storage.metadata.get("ditree") or {}).get("robot", "car")
+    if robot != "car":
+        where = ds.dataset_dir(args.dataset_id) / "stats"
+        raise CliError(f"{args.dataset_id} is a {robot!r} dataset; 'stats' reports on car datasets "
+                       f"(the {robot} statistics were written to {where})")
     try:
         stats, maze, meta = dataset_stats(data)
     except (ValueError, MapError) as exc:

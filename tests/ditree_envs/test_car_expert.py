@@ -170,7 +170,6 @@ def test_bad_arguments_are_rejected_by_the_parser(argv, capsys):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["ant", "--episodes", "3"], "not available yet"),
     (["car", "--episodes", "3", "--map", "no_such_map"], "unknown or invalid map"),
     (["car", "--episodes", "3", "--dataset-id", "noversion"], "invalid dataset id"),
     (["car", "--episodes", "3", "--dataset-id", "bad id-v0"], "invalid dataset id"),
@@ -181,6 +180,12 @@ def test_bad_values_give_a_clear_error(argv, message, tmp_path, monkeypatch, cap
     assert main(argv + ["--no-progress"]) == 1
     assert message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_stats_of_a_missing_dataset(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    assert main(["stats", "tt/none-v0"]) == 1
+    assert "no dataset" in capsys.readouterr().err
 
 
 # --- the expert itself -----------------------------------------------------------------------
