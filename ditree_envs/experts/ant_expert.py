@@ -347,7 +347,7 @@ class WaypointFollower:
             each waypoint is the goal.
         """
         xy = np.asarray(xy, dtype=np.float64)
-        cells = self.maze.world_to_cell(xy)
+        cells = self.maze.world_to_cell(np.nan_to_num(xy))   # NaN only on ended (diverged) episodes
         targets = np.empty((len(self.paths), 2))
         anchors = np.empty((len(self.paths), 2))
         final = np.zeros(len(self.paths), dtype=bool)
@@ -475,9 +475,15 @@ class _Simulators:
             self.datas.append(d)
 
     def step(self, b: int, action: np.ndarray, out: np.ndarray) -> None:
+        """Step episode ``b`` by one action into ``out[29]``; NaN where MuJoCo found the simulation
+        diverging and reset it (its clock restarts), as :meth:`AntRobot.propagate` reports it."""
         d = self.datas[b]
+        t0 = d.time
         d.ctrl[:] = action
         mujoco.mj_step(self.model, d, nstep=FRAME_SKIP)
+        if d.time < t0 + 0.5 * DT:
+            out[:] = np.nan
+            return
         out[:NQ] = d.qpos
         out[NQ:] = d.qvel
 
