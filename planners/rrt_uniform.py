@@ -20,8 +20,8 @@ class UniformRRTConfig(BackboneConfig):
     """Backbone tunables plus the uniform sampler's."""
 
     horizon: int = param(64, "edge length in env steps (64 = 1.28 s, DiTree's edge length)")
-    hold: int = param(64, "env steps each random action is held (1 = new action every step; "
-                          "64 = one action per edge)")
+    hold: int = param(8, "env steps each random action is held (1 = new action every step; "
+                         "64 = one action per edge; 8 explored best on validation)")
     min_steps: int = param(0, "if > 0, draw each edge's length uniformly in min_steps..horizon "
                               "(OMPL-style random durations); 0 = fixed horizon")
 

@@ -40,7 +40,7 @@ from .tree import BackboneConfig, RRTBackbone, Tree
 class SSTConfig(BackboneConfig):
     """Backbone tunables plus SST's radii, durations and stopping rule."""
 
-    selection_radius: float = param(0.5, "δ_BN [metric units, m for the planar metric]: the "
+    selection_radius: float = param(0.2, "δ_BN [metric units, m for the planar metric]: the "
                                           "best-cost node within this radius of the target is "
                                           "expanded (0 = plain nearest, i.e. RRT)")
     pruning_radius: float = param(0.1, "δ_s: one witness (and one active node) per ball of this "
