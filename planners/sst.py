@@ -153,6 +153,8 @@ class SST:
             raise ValueError(f"implementation must be 'auto' or 'ditree', got {self.cfg.implementation!r}")
         if not 1 <= self.cfg.min_steps <= self.cfg.max_steps:
             raise ValueError("need 1 <= min_steps <= max_steps")
+        if self.cfg.keep_valid_prefix:
+            raise ValueError("SST keeps no partial edges; keep_valid_prefix must be False")
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         if self.cfg.implementation == "auto" and ompl_sst_available():
