@@ -368,11 +368,14 @@ def _make_goal(ob, si, problem: PlanningProblem, layout: _Layout, lo, hi, pyrng:
     return DiscGoal()
 
 
-def _tree_edges(pd, read) -> np.ndarray:
-    """Planar tree edges ``[E, 2, 2]`` (parent xy, child xy) from OMPL's PlannerData."""
-    nv = pd.numVertices()
+def _tree_edges(pd, read, max_vertices: int = 100_000) -> np.ndarray:
+    """Planar tree edges ``[E, 2, 2]`` (parent xy, child xy) from OMPL's PlannerData.
+
+    Only edges among the first ``max_vertices`` vertices (for plots; the export runs in Python).
+    """
+    nv = min(pd.numVertices(), max_vertices)
     xy = [read(pd.getVertex(i).getState())[0:2] for i in range(nv)]
-    edges = [(xy[i], xy[j]) for i in range(nv) for j in pd.getEdges(i)]
+    edges = [(xy[i], xy[j]) for i in range(nv) for j in pd.getEdges(i) if j < nv]
     return np.asarray(edges, dtype=np.float64).reshape(-1, 2, 2)
 
 

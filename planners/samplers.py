@@ -42,6 +42,8 @@ class UniformSampler:
         K = len(states)
         pieces = -(-self.horizon // self.hold)
         u = rng.uniform(problem.action_low, problem.action_high, (K, pieces, problem.action_dim))
+        # float32-exact values: the tree stores them in half the memory, losslessly
+        u = np.clip(u.astype(np.float32).astype(np.float64), problem.action_low, problem.action_high)
         actions = np.repeat(u, self.hold, axis=1)[:, :self.horizon]
         if self.min_steps is None:
             return actions

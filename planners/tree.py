@@ -77,6 +77,9 @@ class Tree:
         self.alive[i] = True
         if parent >= 0:
             self.children[parent] += 1
+        a32 = actions.astype(np.float32)
+        if np.array_equal(a32, actions):
+            actions = a32  # half the memory, exactly the same numbers (float32 policies, uniform)
         self.edge_actions.append(actions)
         self.edge_states.append(edge_states if self.store_edge_states else None)
         self.count += 1
@@ -118,7 +121,7 @@ class Tree:
         parts = [self.edge_actions[j] for j in self.path_nodes(i)[1:]]
         if not parts:
             return np.zeros((0, self.action_dim))
-        return np.concatenate(parts, axis=0)
+        return np.concatenate(parts, axis=0).astype(np.float64)
 
     def planar_edges(self, position) -> np.ndarray:
         """``[E, 2, 2]`` (parent xy, child xy) of the live edges, for plots."""
@@ -290,7 +293,8 @@ class RRTBackbone:
         self.reset(problem, tree)
         K = cfg.batch_size
         iterations = 0
-        best = -1          # the best goal node found so far
+        best_cost = float("inf")   # the best solution so far (its actions are copied: SST may
+        best_actions = None        # prune a goal node later)
         found_at = float("nan")
         while not deadline.expired():
             with timer("sampling"):
@@ -332,10 +336,10 @@ class RRTBackbone:
                 with timer("nearest_neighbour"):
                     i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(),
                                     float(run_length[k, L - 1]), goal)
-                if goal and i >= 0 and (best < 0 or tree.cost[i] < tree.cost[best]):
-                    if best < 0:
+                if goal and i >= 0 and tree.cost[i] < best_cost:
+                    if best_actions is None:
                         found_at = deadline.elapsed()
-                    best = i
+                    best_cost, best_actions = float(tree.cost[i]), tree.path_actions(i)
                     if self.stop_on_goal():
                         done = True
                         break
@@ -347,7 +351,7 @@ class RRTBackbone:
             params=params_dict(cfg), implementation=self.implementation,
             tree=tree.planar_edges(problem.robot.position),
             extra={"nodes_added": tree.count, "nn_rebuilds": self.nn.rebuilds})
-        if best < 0:
+        if best_actions is None:
             return PlanResult.failure(problem, **common)
-        common["extra"]["solution_cost"] = float(tree.cost[best])
-        return finish_path(problem, tree.path_actions(best), found_at, common)
+        common["extra"]["solution_cost"] = best_cost
+        return finish_path(problem, best_actions, found_at, common)
