@@ -3,8 +3,16 @@
 ``make_planner("rrt")`` builds one by name; ``planner_names()`` lists what is registered.
 """
 
-from .base import (Deadline, PlanResult, Planner, make_planner, param, params_dict, planner_names,
-                   register_planner)
+from .base import (
+                   Deadline,
+                   Planner,
+                   PlanResult,
+                   make_planner,
+                   param,
+                   params_dict,
+                   planner_names,
+                   register_planner,
+)
 
 __all__ = ["Deadline", "PlanResult", "Planner", "make_planner", "param", "params_dict",
            "planner_names", "register_planner"]
