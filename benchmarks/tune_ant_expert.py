@@ -14,12 +14,23 @@ starting point (``x = x0 + scale * z``) and decodes into the parameter bounds be
 the distribution mean and the best candidate seen are both evaluated on held-out episodes and the
 better one is written, with the run's settings and figures, to the JSON file.
 
-Usage (the shipped file came from the defaults)::
+Usage. The shipped file came from two rounds with the wall term off (``wall_gain`` 0, frozen),
+then ``wall_gain`` / ``wall_margin`` picked by evaluation (docs/ant_expert.md); frozen
+parameters are left out of the search space, so these commands repeat those rounds::
 
     nice -n 19 python -m benchmarks.tune_ant_expert --seed 0 --generations 30 \\
+        --freeze wall_gain wall_margin --out r1.json
+    nice -n 19 python -m benchmarks.tune_ant_expert --seed 1 --generations 20 --sigma 0.3 \\
+        --noisy 10 --max-steps 700 --max-path-cells 10 --freeze wall_gain wall_margin \\
+        --init r1.json --out r2.json
+
+A further round from the shipped file tunes all sixteen parameters::
+
+    nice -n 19 python -m benchmarks.tune_ant_expert --seed 2 --sigma 0.3 --noisy 10 \\
+        --max-steps 700 --max-path-cells 10 --init ditree_envs/assets/ant_expert_params.json \\
         --out ditree_envs/assets/ant_expert_params.json
 
-Runs on one thread (``OMP_NUM_THREADS=1`` is set); the default settings take about 10 CPU-minutes.
+Runs on one thread (``OMP_NUM_THREADS=1`` is set); round 1 took 7 CPU-minutes here, round 2 about 6.
 """
 
 from __future__ import annotations
@@ -57,15 +68,21 @@ SEARCH = {
     "tilt_low": (0.1, 0.0, 0.9),
     "lookahead": (0.3, 0.3, 4.0),
     "drift_gain": (0.15, 0.0, 2.0),
+    "wall_gain": (0.3, 0.0, 4.0),
+    "wall_margin": (0.1, 0.1, 0.8),
 }
 
 
-def decode(x0: np.ndarray, z: np.ndarray) -> ae.GaitParams:
+def decode(x0: np.ndarray, z: np.ndarray, frozen: frozenset[str] = frozenset()) -> ae.GaitParams:
+    """Parameters at normalised point ``z`` (one entry per parameter not in ``frozen``) around
+    ``x0``; frozen ones stay at ``x0`` and are not part of the search space at all."""
     names = ae.GaitParams.names()
-    scale = np.array([SEARCH[n][0] for n in names])
+    free = [i for i, n in enumerate(names) if n not in frozen]
+    x = np.array(x0, dtype=np.float64)
+    x[free] += np.array([SEARCH[names[i]][0] for i in free]) * np.asarray(z)
     lo = np.array([SEARCH[n][1] for n in names])
     hi = np.array([SEARCH[n][2] for n in names])
-    return ae.GaitParams.from_vector(np.clip(x0 + scale * np.asarray(z), lo, hi))
+    return ae.GaitParams.from_vector(np.clip(x, lo, hi))
 
 
 def episode_costs(maze: Maze, episodes: list[ae.AntEpisode], max_steps: int,
@@ -126,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-path-cells", type=int, default=8)
     ap.add_argument("--flip-penalty", type=float, default=3.0)
     ap.add_argument("--holdout", type=int, default=48, help="held-out episodes for the final choice")
+    ap.add_argument("--freeze", nargs="*", default=[], choices=ae.GaitParams.names(), metavar="NAME",
+                    help="parameters held at their starting values")
     ap.add_argument("--init", type=Path, default=None,
                     help="start from this parameter file (default: the GaitParams defaults)")
     ap.add_argument("--out", type=Path, default=Path("ditree_envs/assets/ant_expert_params.json"))
@@ -134,15 +153,17 @@ def main(argv: list[str] | None = None) -> int:
 
     maze = Maze.load(TRAIN_MAP, cell_size=ANT.cell_size)
     x0 = (ae.GaitParams.load(args.init) if args.init else ae.GaitParams()).vector()
-    es = cma.CMAEvolutionStrategy(np.zeros(len(x0)), args.sigma,
+    frozen = frozenset(args.freeze)
+    dim = len(x0) - len(frozen)
+    es = cma.CMAEvolutionStrategy(np.zeros(dim), args.sigma,
                                   {"popsize": args.popsize, "seed": args.seed + 1, "verbose": -9})
     t0 = time.process_time()
     w0 = time.perf_counter()
-    best = (np.inf, np.zeros(len(x0)))
+    best = (np.inf, np.zeros(dim))
     common = (args.episodes, args.noisy, args.noise, args.max_steps, args.max_path_cells, args.flip_penalty)
     for gen in range(args.generations):
         zs = es.ask()
-        fit, reports = run_set(maze, [decode(x0, z) for z in zs], 1000 * args.seed + gen, *common)
+        fit, reports = run_set(maze, [decode(x0, z, frozen) for z in zs], 1000 * args.seed + gen, *common)
         es.tell(zs, fit.tolist())
         i = int(np.argmin(fit))
         if fit[i] < best[0]:
@@ -155,12 +176,12 @@ def main(argv: list[str] | None = None) -> int:
     choices = {"mean": np.array(es.result.xfavorite), "best": best[1]}
     scored = {}
     for name, z in choices.items():
-        fit, reports = run_set(maze, [decode(x0, z)], 10**6 + args.seed, args.holdout,
+        fit, reports = run_set(maze, [decode(x0, z, frozen)], 10**6 + args.seed, args.holdout,
                                args.holdout * args.noisy // args.episodes, *common[2:])
         scored[name] = (float(fit[0]), reports[0])
         print(f"held out ({name}): fitness {fit[0]:.3f}; {reports[0].summary()}", flush=True)
     pick = min(scored, key=lambda k: scored[k][0])
-    params = decode(x0, choices[pick])
+    params = decode(x0, choices[pick], frozen)
     cpu = time.process_time() - t0
     out = {
         "params": asdict(params),
@@ -169,11 +190,14 @@ def main(argv: list[str] | None = None) -> int:
             "seed": args.seed, "generations": args.generations, "popsize": args.popsize,
             "episodes_per_candidate": args.episodes, "noisy_episodes": args.noisy, "noise": args.noise,
             "max_steps": args.max_steps, "max_path_cells": args.max_path_cells,
-            "flip_penalty": args.flip_penalty, "picked": pick,
+            "flip_penalty": args.flip_penalty, "frozen": sorted(frozen), "picked": pick,
             "heldout_fitness": scored[pick][0], "heldout_report": scored[pick][1].as_dict(),
             "cpu_s": round(cpu, 1), "wall_s": round(time.perf_counter() - w0, 1),
         },
     }
+    if args.init is not None:   # keep the history: the round this one started from
+        out["tuning"]["init_file"] = str(args.init)
+        out["tuning"]["init_tuning"] = json.loads(args.init.read_text()).get("tuning")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out} ({pick}); cpu {cpu:.0f} s")

@@ -60,6 +60,7 @@ import mujoco
 import numpy as np
 
 from ..ant.robot import ANT, DT, FRAME_SKIP, NQ, STATE_DIM, AntRobot
+from ..collision import DiscChecker
 from ..maze import Maze
 from ..registration import ANT_MAX_STEPS
 from ..scenarios import TRAIN_MAP
@@ -99,6 +100,8 @@ class GaitParams:
     tilt_low: float = 0.5        # up-axis z at which the tilt reflex has cut the gait to zero
     lookahead: float = 1.5       # m, carrot distance along the segment to the waypoint
     drift_gain: float = 0.5      # s/m, steer against the velocity across the travel direction
+    wall_gain: float = 0.0       # steer away from walls, per unit of (margin - clearance) / margin
+    wall_margin: float = 0.4     # m, torso-disc clearance below which walls push back
 
     @classmethod
     def names(cls) -> list[str]:
@@ -181,8 +184,9 @@ class CPGController:
     """
 
     def __init__(self, params: GaitParams | Sequence[GaitParams], n: int,
-                 phase0: np.ndarray | None = None):
+                 phase0: np.ndarray | None = None, maze: Maze | None = None):
         self.n = int(n)
+        self.walls = None if maze is None else DiscChecker(maze, ANT.torso_radius)
         self.p = _param_arrays(params, self.n)
         self.phase = np.zeros(self.n) if phase0 is None else np.asarray(phase0, dtype=np.float64).copy()
         self.direction = np.full((self.n, 2), np.nan)   # filtered world travel direction
@@ -202,7 +206,16 @@ class CPGController:
         raw = _unit(carrot - xy)
         v = states[:, NQ:NQ + 2]   # world-frame linear velocity of the torso
         across = v - np.einsum("ij,ij->i", v, raw)[:, None] * raw
-        return _unit(raw - p["drift_gain"][:, None] * across)
+        d = raw - p["drift_gain"][:, None] * across
+        if self.walls is not None and np.any(p["wall_gain"] > 0):
+            x, y = xy[:, 0], xy[:, 1]
+            h = 0.05
+            clr = self.walls.clearance(x, y)
+            grad = np.stack([self.walls.clearance(x + h, y) - self.walls.clearance(x - h, y),
+                             self.walls.clearance(x, y + h) - self.walls.clearance(x, y - h)], axis=1)
+            push = p["wall_gain"] * np.clip((p["wall_margin"] - clr) / p["wall_margin"], 0.0, 1.0)
+            d = _unit(d) + push[:, None] * _unit(grad)
+        return _unit(d)
 
     def __call__(self, states: np.ndarray, targets: np.ndarray, anchors: np.ndarray | None = None,
                  amplitude: np.ndarray | float = 1.0) -> np.ndarray:
@@ -513,7 +526,7 @@ def rollout(maze: Maze, plans: Sequence[EpisodePlan], params: GaitParams | Seque
     traj = np.empty((B, max_steps + 1, STATE_DIM))
     acts = np.empty((B, max_steps, 8), dtype=np.float32)
     traj[:, 0] = states
-    ctrl = CPGController(params, B, np.array([p.phase0 for p in plans]))
+    ctrl = CPGController(params, B, np.array([p.phase0 for p in plans]), maze)
     follower = WaypointFollower(maze, [p.path_cells for p in plans], goals,
                                 [p.follower_rng for p in plans], config.switch_radius,
                                 config.waypoint_noise)
