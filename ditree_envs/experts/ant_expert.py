@@ -1,6 +1,6 @@
 """The ant expert: a CPG trot gait with joint PD tracking, steered along a cell path of the maze.
 
-Two layers, both batched over episodes that advance in lock-step:
+Three layers, all batched over episodes that advance in lock-step:
 
 1. **Waypoints** (:class:`WaypointFollower`, the way D4RL and Minari drove their ants). A shortest
    4-connected cell path from the start cell to the goal cell, descending the BFS distance field
@@ -10,11 +10,18 @@ Two layers, both batched over episodes that advance in lock-step:
    follower has memory: it advances when the torso comes within ``switch_radius`` of the current
    waypoint, never aims behind the path cell the torso is in, and replans from the current cell
    if noise pushes the ant off the path.
-2. **Gait** (:class:`CPGController`). One phase ``phi`` runs at ``freq``; legs 1 and 3 (a diagonal
-   pair) use ``phi``, legs 2 and 4 ``phi + pair_phase`` (a trot near pi). With ``d`` the unit
-   direction to the waypoint in the torso's yaw frame, low-pass filtered in the world frame
-   (``smoothing`` per step), ``t_i`` / ``r_i`` leg i's tangential (counter-clockwise) and radial
-   unit vectors (legs at 45, 135, 225, 315 deg) and ``w`` the torso's yaw rate, the joint targets are
+2. **Steering** (:meth:`CPGController.steer`). The travel direction aims at a carrot
+   ``lookahead`` metres along the segment from the previous waypoint to the current one, past the
+   torso's projection on it (so the ant keeps to the corridor's centre line instead of cutting
+   toward the waypoint from wherever noise put it), bent against the torso's velocity across that
+   direction (``drift_gain``, which damps the sideways momentum a corner leaves), and pushed away
+   from walls along the gradient of the torso disc's clearance once it drops below
+   ``wall_margin`` (``wall_gain``). It is then low-pass filtered in the world frame
+   (``smoothing`` per step) and rotated into the torso's yaw frame as ``d``.
+3. **Gait** (:class:`CPGController`). One phase ``phi`` runs at ``freq``; legs 1 and 3 (a diagonal
+   pair) use ``phi``, legs 2 and 4 ``phi + pair_phase`` (a trot near pi). With ``t_i`` / ``r_i``
+   leg i's tangential (counter-clockwise) and radial unit vectors (legs at 45, 135, 225, 315 deg)
+   and ``w`` the torso's yaw rate, the joint targets are
 
    * hip_i  = a · hip_amp · clip(d·t_i − turn_gain · w, −1.5, 1.5) · cos(psi_i + delta)
    * ankle_i = s_i · clip(ank0 − a · lift · max(0, −sin psi_i) + a · radial_gain · (d·r_i) · sin psi_i,
@@ -28,8 +35,9 @@ Two layers, both batched over episodes that advance in lock-step:
    ``clip(dist / arrive_radius, arrive_min, 1)`` toward the final goal. A PD law turns targets into
    torques, ``clip(kp (q* − q) − kd q', −1, 1)``, in the actuators' order.
 
-The twelve gait parameters (:class:`GaitParams`) were tuned by CMA-ES on maze episodes
-(``benchmarks/tune_ant_expert.py``) and ship in ``ditree_envs/assets/ant_expert_params.json``.
+The sixteen parameters (:class:`GaitParams`) were tuned by CMA-ES on maze episodes
+(``benchmarks/tune_ant_expert.py``; the two wall-term ones picked by evaluation) and ship in
+``ditree_envs/assets/ant_expert_params.json``; docs/ant_expert.md has the figures.
 
 Action noise ("diverse", as D4RL and Minari): Gaussian ``N(0, action_noise^2)`` added to the PD
 torques, then clipped to [-1, 1]; the stored actions are the noisy ones actually executed, rounded
@@ -84,7 +92,10 @@ ACTUATOR_HINGE = np.array([6, 7, 0, 1, 2, 3, 4, 5])
 # --- parameters ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class GaitParams:
-    """The tuned gait (module docstring has the formulas). Angles in rad, gains in action units."""
+    """Steering and gait (module docstring has the formulas). Angles in rad, gains in action units.
+
+    The defaults are the hand-set starting point of the tuning; :meth:`load` gives the tuned set.
+    """
 
     freq: float = 2.4            # Hz, gait frequency
     hip_amp: float = 0.64        # rad, hip stroke amplitude
