@@ -8,7 +8,8 @@ Usage::
     ditree-dataset stats ditree/carmaze-train-expert-v0 [--stats-dir DIR]
 
 One subcommand per robot (``car``, ``ant``); each is an entry of :data:`ROBOTS` with its own
-generator and the shared generation arguments, so another robot is one more entry. Datasets go to ``$MINARI_DATASETS_PATH`` (default
+generator and the shared generation arguments, so another robot is one more entry. Datasets go
+to ``$MINARI_DATASETS_PATH`` (default
 ``~/.minari/datasets``) and load with ``minari.load_dataset(id)``. The statistics (``stats.txt``
 and ``stats.png``) are written into the dataset's folder, and also into ``--stats-dir`` if given.
 """
