@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, build_model, load_checkpoint
+from .checkpoint import Checkpoint, CheckpointError, build_model, load_checkpoint
 from .model import FlowNet
 
 GOAL_SCALES = (4.0, 16.0)
@@ -244,6 +244,8 @@ class FlowPolicy:
                         **kw: Any) -> FlowPolicy:
         """Load a checkpoint file (or use a loaded one); ``robot`` checks it was trained for that robot."""
         ckpt = source if isinstance(source, Checkpoint) else load_checkpoint(source, robot=robot)
+        if robot is not None and ckpt.robot != robot:
+            raise CheckpointError(f"the checkpoint was trained for robot {ckpt.robot!r}, not {robot!r}")
         policy = cls(build_model(ckpt), Normalization.from_dict(ckpt.normalization), ckpt.robot, **kw)
         policy.checkpoint = ckpt
         return policy

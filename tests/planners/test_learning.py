@@ -353,3 +353,21 @@ def test_sampler_closed_loop_matches_policy_calls(trained):
     np.testing.assert_array_equal(with_ctx, explicit)
     with pytest.raises(ValueError, match="execute_steps"):
         FlowSampler(policy, execute_steps=7)
+
+
+def test_shipped_checkpoint_loads_and_samples():
+    from planners.learning.sampler import default_checkpoint
+
+    try:
+        path = default_checkpoint("car")
+    except CheckpointError:
+        pytest.skip("no shipped car checkpoint in this checkout")
+    ckpt = load_checkpoint(path, robot="car")
+    assert ckpt.dataset_id == "ditree/carmaze-train-expert-v0"
+    assert ckpt.model_config.horizon == 64 and path.stat().st_size < 10e6
+    problem = validation_problems(["ValSmall"])["ValSmall"]
+    sampler = FlowSampler(checkpoint=path)
+    a = sampler.sample(problem, problem.start[None].repeat(4, 0), problem.goal, rng=np.random.default_rng(0))
+    assert a.shape == (4, 64, 2) and np.isfinite(a).all()
+    with pytest.raises(CheckpointError, match="no trained policy ships"):
+        default_checkpoint("ant")
