@@ -3,23 +3,29 @@
 The backbone is :class:`planners.tree.RRTBackbone` (the same one ``rrt-uniform`` runs); only the
 source of actions differs. Each expansion asks the policy, conditioned on the node's local map,
 ``(v, D, delta)``, previous action and a target (the goal with probability ``diffusion_goal_bias``,
-otherwise the tree's random target), for a 64-step edge built closed-loop 8 actions at a time with a
-fresh local map per chunk. Every state of the edge is checked for collision, so returned paths are
-collision-free and dynamically feasible whatever the policy proposes.
+otherwise the tree's random target), for a 64-step edge built closed-loop ``execute_steps`` actions
+at a time with a fresh local map per chunk. Every state of the edge is checked for collision, so
+returned paths are collision-free and dynamically feasible whatever the policy proposes.
+
+Loading the policy (about 1 s, once per planner object) happens before the budget's clock starts,
+as a deployed planner loads its network once; ``PlanResult.extra["policy_load_s"]`` records it.
 
 Beyond the paper's code (measured on the validation scenarios, docs/planners.md): several
-expansions share one batched policy call (``batch_size``), and an edge that collides keeps its
-valid prefix (``keep_valid_prefix``), which turns a policy's near-miss into tree growth instead of
-waste.
+expansions share one batched policy call (``batch_size`` 8), and 16 actions are executed per policy
+call instead of 8 (half the network calls; median time to solution on the validation scenarios
+0.28 s against 0.54 s). Keeping the valid prefix of a colliding edge and mixing in uniform random
+expansions were measured too and made it slower; both stay available as tunables.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param
+from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
 
@@ -30,9 +36,11 @@ class DiTreeConfig(BackboneConfig):
     diffusion_goal_bias: float = param(0.85, "probability that an edge's policy target is the true "
                                              "goal rather than the tree's random target (paper: 0.85)")
     edge_steps: int = param(64, "env steps per edge (paper: 64 = 1.28 s)")
-    execute_steps: int = param(8, "actions executed per policy call before re-planning from the "
-                                  "new state with a fresh local map (paper: 8)")
+    execute_steps: int = param(16, "actions executed per policy call before re-planning from the "
+                                   "new state with a fresh local map (paper: 8; 16 measured faster)")
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
+    uniform_fraction: float = param(0.0, "share of expansions that use uniform random actions "
+                                         "(held 8 steps) instead of the policy")
     checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
 
 
@@ -43,7 +51,6 @@ class DiTree:
 
     def __init__(self, **params):
         params.setdefault("batch_size", 8)
-        params.setdefault("keep_valid_prefix", True)
         self.cfg = DiTreeConfig(**params)
         self._backbones: dict[str, RRTBackbone] = {}
 
@@ -54,8 +61,18 @@ class DiTree:
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
+            if c.uniform_fraction > 0:
+                uniform = UniformSampler(c.edge_steps, hold=8)
+                sampler = MixtureSampler(sampler, uniform, c.uniform_fraction)
             self._backbones[robot] = RRTBackbone(sampler, c, implementation="ditree RRT + flow policy")
         return self._backbones[robot]
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        return self._backbone(problem.robot.name).run(problem, budget_s, seed)
+        """Plan; the one-off policy load of a planner's first call happens before the budget starts
+        and is reported in ``extra["policy_load_s"]``."""
+        t0 = time.perf_counter()
+        backbone = self._backbone(problem.robot.name)
+        load_s = time.perf_counter() - t0
+        result = backbone.run(problem, budget_s, seed)
+        result.extra["policy_load_s"] = load_s
+        return result

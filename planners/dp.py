@@ -10,6 +10,7 @@ first to reach the goal is the answer.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +54,9 @@ class DP:
         return self._samplers[robot]
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        sampler = self._sampler(problem.robot.name)
+        t0 = time.perf_counter()
+        sampler = self._sampler(problem.robot.name)  # one-off policy load, before the clock starts
+        load_s = time.perf_counter() - t0
         deadline = Deadline(budget_s)
         rng = np.random.default_rng(seed)
         timer = PhaseTimer()
@@ -91,7 +94,8 @@ class DP:
             if winner is not None:
                 break
         common = dict(iterations=calls, tree_size=0, time_split=dict(timer.totals), params=params_dict(c),
-                      implementation="ditree DP (flow policy rollouts)", extra={"rollouts": rollouts})
+                      implementation="ditree DP (flow policy rollouts)",
+                      extra={"rollouts": rollouts, "policy_load_s": load_s})
         if winner is None:
             return PlanResult.failure(problem, **common)
         return finish_path(problem, np.concatenate(history[winner], axis=0), deadline.elapsed(), common)

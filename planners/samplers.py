@@ -48,3 +48,46 @@ class UniformSampler:
         if self.min_steps is None:
             return actions
         return actions, rng.integers(self.min_steps, self.horizon + 1, K)
+
+
+@dataclass
+class MixtureSampler:
+    """Each row from ``second`` with probability ``fraction``, otherwise from ``first``.
+
+    Both samplers must return edges of the same length. DiTree uses it to send a small share of
+    its expansions through uniform random actions, which keeps the tree growing where the policy
+    keeps proposing the same blocked edge.
+    """
+
+    first: object
+    second: object
+    fraction: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"mixture fraction must be in [0, 1], got {self.fraction}")
+
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray,
+               rng: np.random.Generator, context=None):
+        K = len(states)
+        use_second = rng.random(K) < self.fraction
+        if not use_second.any():
+            return self.first.sample(problem, states, targets, rng, context)
+        if use_second.all():
+            return self.second.sample(problem, states, targets, rng, context)
+        a = self.first.sample(problem, states[~use_second], targets[~use_second], rng,
+                              _subset(context, ~use_second))
+        b = self.second.sample(problem, states[use_second], targets[use_second], rng,
+                               _subset(context, use_second))
+        out = np.empty((K,) + a.shape[1:])
+        out[~use_second] = a
+        out[use_second] = b
+        return out
+
+
+def _subset(context, mask: np.ndarray):
+    """The sample context restricted to the rows in ``mask`` (None stays None)."""
+    if context is None:
+        return None
+    from dataclasses import replace
+    return replace(context, nodes=np.asarray(context.nodes)[mask])

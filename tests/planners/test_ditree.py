@@ -1,0 +1,85 @@
+"""DiTree and DP with the shipped checkpoint: statistical success on a tiny map, validated paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from ditree_envs.car.robot import CAR  # noqa: E402
+from ditree_envs.maze import Maze  # noqa: E402
+from ditree_envs.problem import PlanningProblem  # noqa: E402
+from planners import make_planner  # noqa: E402
+from planners.learning.checkpoint import CheckpointError  # noqa: E402
+
+OPEN = [[1] * 7] + [[1, 0, 0, 0, 0, 0, 1] for _ in range(5)] + [[1] * 7]
+ELL = [
+    [1, 1, 1, 1, 1, 1, 1],
+    [1, 0, 0, 0, 0, 0, 1],
+    [1, 0, 0, 0, 0, 0, 1],
+    [1, 1, 1, 1, 0, 0, 1],
+    [1, 1, 1, 1, 0, 0, 1],
+    [1, 1, 1, 1, 1, 1, 1],
+]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def _problem(grid, start, heading, goal) -> PlanningProblem:
+    maze = Maze.load(grid, name="tiny")
+    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world(start), heading),
+                           maze.cell_to_world(goal), CAR.goal_tolerance, name="tiny")
+
+
+def _check_path(problem: PlanningProblem, result) -> None:
+    replay = problem.propagate(problem.start[None], result.actions[None])[0]
+    np.testing.assert_allclose(replay, result.states, atol=1e-9)
+    assert problem.is_valid(replay).all()
+    assert problem.goal_reached(replay[-1:])[0]
+    assert not problem.goal_reached(replay[:-1]).any()
+
+
+def test_ditree_solves_a_tiny_open_map_with_the_shipped_checkpoint():
+    problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
+    planner = make_planner("ditree")
+    solved = 0
+    for seed in range(20):
+        r = planner.plan(problem, budget_s=3.0, seed=seed)
+        if r.success:
+            solved += 1
+            _check_path(problem, r)
+            assert r.implementation.startswith("ditree RRT + flow policy")
+            assert r.params["diffusion_goal_bias"] == 0.85
+    assert solved >= 18, f"ditree solved {solved}/20"
+
+
+def test_ditree_and_dp_return_only_validated_paths():
+    problem = _problem(ELL, (1, 1), 0.0, (4, 4))
+    for name in ("ditree", "dp"):
+        planner = make_planner(name)
+        for seed in range(4):
+            r = planner.plan(problem, budget_s=2.0, seed=seed)
+            if r.success:
+                _check_path(problem, r)
+            else:
+                assert len(r.actions) == 0
+
+
+def test_ditree_is_reproducible_for_a_seed():
+    problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
+    a = make_planner("ditree").plan(problem, budget_s=5.0, seed=3)
+    b = make_planner("ditree").plan(problem, budget_s=5.0, seed=3)
+    assert a.success and b.success
+    np.testing.assert_array_equal(a.actions, b.actions)
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path):
+    problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
+    with pytest.raises(CheckpointError, match="not found|missing|no such"):
+        make_planner("ditree", checkpoint=str(tmp_path / "nope.pt")).plan(problem, 1.0, 0)
+    with pytest.raises(CheckpointError):
+        make_planner("dp", checkpoint=str(tmp_path / "nope.pt")).plan(problem, 1.0, 0)
