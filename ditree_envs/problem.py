@@ -16,6 +16,23 @@ import numpy as np
 from .maze import Maze
 
 
+def check_batch(states: np.ndarray, actions: np.ndarray, state_dim: int, action_dim: int) -> None:
+    """Raise ValueError naming the problem unless ``states[B, n]``, ``actions[B, T, m]`` fit and are finite.
+
+    Every robot's ``propagate`` calls it, so wrong shapes and NaN actions fail the same way.
+    """
+    if states.ndim != 2 or states.shape[1] != state_dim:
+        raise ValueError(f"states must have shape [B, {state_dim}], got {states.shape}")
+    if actions.ndim != 3 or actions.shape[2] != action_dim:
+        raise ValueError(f"actions must have shape [B, T, {action_dim}], got {actions.shape}")
+    if actions.shape[0] != states.shape[0]:
+        raise ValueError(f"batch sizes differ: {states.shape[0]} states, {actions.shape[0]} action rows")
+    if not np.isfinite(actions).all():
+        raise ValueError("actions contain NaN or inf")
+    if not np.isfinite(states).all():
+        raise ValueError("states contain NaN or inf")
+
+
 @runtime_checkable
 class Robot(Protocol):
     """What a robot model provides to environments and planners. All methods are batched."""

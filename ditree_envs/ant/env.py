@@ -24,10 +24,10 @@ from gymnasium import spaces
 from ..maze import MapError, MapLike, Maze
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
+from ..reset import resolve_reset
 from ..scenarios import TRAIN_MAP, get_scenario
 from .robot import ACTION_DIM, ANT, MAZE_HEIGHT, QPOS, QVEL, STATE_DIM, AntRobot, import_gymnasium_robotics
 
-_OPTION_KEYS = {"start_cell", "start_heading_deg", "goal_cell"}
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 TORSO_DRAW_RADIUS = 0.25  # m, the torso sphere of ant.xml
 WALL_HEIGHT = MAZE_HEIGHT * ANT.cell_size  # m
@@ -148,22 +148,8 @@ class AntMazeEnv(gym.Env):
     # --- Gymnasium API --------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = dict(options or {})
-        unknown = set(options) - _OPTION_KEYS
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {sorted(_OPTION_KEYS)}")
-        cfg = {**self._defaults, **{k: v for k, v in options.items() if v is not None}}
-        free = self.maze.free_cells()
-        start = cfg["start_cell"]
-        goal = cfg["goal_cell"]
-        if start is None:
-            start = tuple(free[self.np_random.integers(len(free))])
-        if goal is None:
-            choices = [tuple(c) for c in free if tuple(c) != tuple(start)]
-            goal = choices[self.np_random.integers(len(choices))]
-        start = self.maze.check_free_cell(start, "start")
-        goal = self.maze.check_free_cell(goal, "goal")
-        heading = float(cfg["start_heading_deg"] or 0.0)
+        start, goal, heading = resolve_reset(self.maze, self._defaults, options, self.np_random)
+        heading = float(heading or 0.0)
         if not np.isfinite(heading):
             raise ValueError(f"start_heading_deg must be finite, got {heading}")
         self._inner.reset(seed=seed, options={"reset_cell": np.array(start), "goal_cell": np.array(goal)})

@@ -37,6 +37,7 @@ from mujoco import rollout as mj_rollout
 from ..collision import DiscChecker
 from ..local_map import LocalMapSampler
 from ..maze import Maze
+from ..problem import check_batch
 
 NQ = 15
 NV = 14
@@ -139,16 +140,7 @@ class _Simulator:
 
 
 def _check_shapes(states: np.ndarray, actions: np.ndarray) -> None:
-    if states.ndim != 2 or states.shape[1] != STATE_DIM:
-        raise ValueError(f"states must have shape [B, {STATE_DIM}], got {states.shape}")
-    if actions.ndim != 3 or actions.shape[2] != ACTION_DIM:
-        raise ValueError(f"actions must have shape [B, T, {ACTION_DIM}], got {actions.shape}")
-    if actions.shape[0] != states.shape[0]:
-        raise ValueError(f"batch sizes differ: {states.shape[0]} states, {actions.shape[0]} action rows")
-    if not np.isfinite(actions).all():
-        raise ValueError("actions contain NaN or inf")
-    if not np.isfinite(states).all():
-        raise ValueError("states contain NaN or inf")
+    check_batch(states, actions, STATE_DIM, ACTION_DIM)
 
 
 class AntRobot:

@@ -24,6 +24,8 @@ from types import SimpleNamespace
 import numpy as np
 from numba import njit
 
+from ..problem import check_batch
+
 DT = 0.02  # s, one env step = one explicit Euler step
 
 # 1:43-scale car constants
@@ -96,16 +98,7 @@ def casadi_model():
 
 
 def _check_shapes(states: np.ndarray, actions: np.ndarray) -> None:
-    if states.ndim != 2 or states.shape[1] != STATE_DIM:
-        raise ValueError(f"states must have shape [B, {STATE_DIM}], got {states.shape}")
-    if actions.ndim != 3 or actions.shape[2] != ACTION_DIM:
-        raise ValueError(f"actions must have shape [B, T, {ACTION_DIM}], got {actions.shape}")
-    if actions.shape[0] != states.shape[0]:
-        raise ValueError(f"batch sizes differ: {states.shape[0]} states, {actions.shape[0]} action rows")
-    if not np.isfinite(actions).all():
-        raise ValueError("actions contain NaN or inf")
-    if not np.isfinite(states).all():
-        raise ValueError("states contain NaN or inf")
+    check_batch(states, actions, STATE_DIM, ACTION_DIM)
 
 
 _derivs_scalar = njit(cache=True)(_make_derivatives(math.cos, math.sin, math.tanh))

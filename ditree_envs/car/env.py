@@ -15,11 +15,10 @@ from gymnasium import spaces
 from ..maze import MapError, MapLike, Maze
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
+from ..reset import resolve_reset
 from ..scenarios import TRAIN_MAP, get_scenario
 from . import dynamics
 from .robot import CAR, DISC_OFFSET, DISC_RADIUS
-
-_OPTION_KEYS = {"start_cell", "start_heading_deg", "goal_cell"}
 
 
 class CarMazeEnv(gym.Env):
@@ -88,22 +87,7 @@ class CarMazeEnv(gym.Env):
     # --- Gymnasium API --------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = dict(options or {})
-        unknown = set(options) - _OPTION_KEYS
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {sorted(_OPTION_KEYS)}")
-        cfg = {**self._defaults, **{k: v for k, v in options.items() if v is not None}}
-        free = self.maze.free_cells()
-        start = cfg["start_cell"]
-        goal = cfg["goal_cell"]
-        if start is None:
-            start = tuple(free[self.np_random.integers(len(free))])
-        if goal is None:
-            choices = [tuple(c) for c in free if tuple(c) != tuple(start)]
-            goal = choices[self.np_random.integers(len(choices))]
-        start = self.maze.check_free_cell(start, "start")
-        goal = self.maze.check_free_cell(goal, "goal")
-        heading = cfg["start_heading_deg"]
+        start, goal, heading = resolve_reset(self.maze, self._defaults, options, self.np_random)
         if heading is None:
             heading = float(self.np_random.uniform(0.0, 360.0))
         self._start = CAR.start_state(self.maze.cell_to_world(start), float(heading))
