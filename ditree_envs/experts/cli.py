@@ -42,13 +42,15 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _add_generation_args(p: argparse.ArgumentParser, default_map: str, default_max_steps: int) -> None:
+def _add_generation_args(p: argparse.ArgumentParser, robot: str, default_map: str,
+                         default_max_steps: int) -> None:
     p.add_argument("--episodes", type=_positive_int, required=True, help="successful episodes to write")
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--map", default=default_map,
                    help=f"built-in map name or CSV path (default {default_map}, the training maze)")
     p.add_argument("--dataset-id", default=None,
-                   help="Minari id (namespace/)name-vN (default ditree/carmaze-train-expert-v0)")
+                   help=f"Minari id (namespace/)name-vN (default ditree/{robot}maze-train-expert-v0 "
+                        f"on the training maze)")
     p.add_argument("--force", action="store_true", help="overwrite an existing dataset with this id")
     p.add_argument("--stats-dir", type=Path, default=None,
                    help="also write stats.txt and stats.png here")
@@ -210,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(ROBOTS) + ",stats}")
     for name, (help_line, default_map, max_steps, run) in ROBOTS.items():
         p = sub.add_parser(name, help=help_line)
-        _add_generation_args(p, default_map, max_steps)
+        _add_generation_args(p, name, default_map, max_steps)
         if name == "ant":
             p.add_argument("--noise", type=float, default=0.2,
                            help="action noise std (default 0.2, D4RL/Minari 'diverse'; 0 for none)")
