@@ -1,4 +1,5 @@
-"""What CarMaze and AntMaze share at reset: the option keys and drawing the start and goal cells."""
+"""What CarMaze and AntMaze share: the problem a constructor names, the reset option keys, and
+drawing the start and goal cells at reset."""
 
 from __future__ import annotations
 
@@ -6,9 +7,40 @@ from typing import Any
 
 import numpy as np
 
-from .maze import Maze
+from .maze import MapLike, Maze
+from .scenarios import TRAIN_MAP, get_scenario
 
 OPTION_KEYS = frozenset({"start_cell", "start_heading_deg", "goal_cell"})
+
+
+def resolve_problem(robot: str, cell_size: float, scenario: str | None, maze_map: MapLike | None,
+                    start_cell, start_heading_deg: float | None,
+                    goal_cell) -> tuple[Maze, str, dict[str, Any]]:
+    """The maze, the scenario name and the reset defaults an env constructor was given.
+
+    A built-in ``scenario`` sets the map, start, heading and goal (explicit arguments override
+    its start, heading and goal); otherwise ``maze_map`` (default: the training maze) is loaded
+    with no default cells. Cells are checked to be free on the map.
+    """
+    if scenario is not None:
+        if maze_map is not None:
+            raise ValueError("give either scenario or maze_map, not both")
+        sc = get_scenario(scenario, robot=robot)
+        maze = sc.maze(cell_size)
+        start_cell = sc.start_cell if start_cell is None else start_cell
+        goal_cell = sc.goal_cell if goal_cell is None else goal_cell
+        if start_heading_deg is None:
+            start_heading_deg = sc.start_heading_deg
+        name = sc.name
+    else:
+        maze = Maze.load(TRAIN_MAP if maze_map is None else maze_map, cell_size=cell_size)
+        name = "custom"
+    defaults = {
+        "start_cell": None if start_cell is None else maze.check_free_cell(start_cell, "start"),
+        "goal_cell": None if goal_cell is None else maze.check_free_cell(goal_cell, "goal"),
+        "start_heading_deg": start_heading_deg,
+    }
+    return maze, name, defaults
 
 
 def resolve_reset(maze: Maze, defaults: dict[str, Any], options: dict[str, Any] | None,

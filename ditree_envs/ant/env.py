@@ -21,11 +21,10 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from ..maze import MapError, MapLike, Maze
+from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
-from ..reset import resolve_reset
-from ..scenarios import TRAIN_MAP, get_scenario
+from ..reset import resolve_problem, resolve_reset
 from .robot import ACTION_DIM, ANT, MAZE_HEIGHT, QPOS, QVEL, STATE_DIM, AntRobot, import_gymnasium_robotics
 
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -76,19 +75,8 @@ class AntMazeEnv(gym.Env):
     def __init__(self, scenario: str | None = None, maze_map: MapLike | None = None,
                  start_cell=None, start_heading_deg: float | None = None, goal_cell=None,
                  render_mode: str | None = None, width: int = 640, height: int = 480):
-        if scenario is not None:
-            sc = get_scenario(scenario, robot="ant")
-            if maze_map is not None:
-                raise ValueError("give either scenario or maze_map, not both")
-            maze = sc.maze(ANT.cell_size)
-            start_cell = sc.start_cell if start_cell is None else start_cell
-            goal_cell = sc.goal_cell if goal_cell is None else goal_cell
-            if start_heading_deg is None:
-                start_heading_deg = sc.start_heading_deg
-            self.scenario_name = sc.name
-        else:
-            maze = Maze.load(TRAIN_MAP if maze_map is None else maze_map, cell_size=ANT.cell_size)
-            self.scenario_name = "custom"
+        maze, self.scenario_name, self._defaults = resolve_problem(
+            "ant", ANT.cell_size, scenario, maze_map, start_cell, start_heading_deg, goal_cell)
         if render_mode not in (None, "rgb_array", "top_down"):
             raise ValueError(f"unsupported render_mode {render_mode!r}; use None, 'rgb_array' or 'top_down'")
         if int(width) <= 0 or int(height) <= 0:
@@ -98,11 +86,6 @@ class AntMazeEnv(gym.Env):
         self.maze = maze
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
-        self._defaults = {
-            "start_cell": None if start_cell is None else maze.check_free_cell(start_cell, "start"),
-            "goal_cell": None if goal_cell is None else maze.check_free_cell(goal_cell, "goal"),
-            "start_heading_deg": start_heading_deg,
-        }
         gr_ant_maze = import_gymnasium_robotics("envs.maze.ant_maze_v5")
         self._inner = gr_ant_maze.AntMazeEnv(
             maze_map=maze.grid.tolist(), continuing_task=False, reset_target=False,

@@ -12,11 +12,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..maze import MapError, MapLike, Maze
+from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
-from ..reset import resolve_reset
-from ..scenarios import TRAIN_MAP, get_scenario
+from ..reset import resolve_problem, resolve_reset
 from . import dynamics
 from .robot import CAR, DISC_OFFSET, DISC_RADIUS
 
@@ -41,28 +40,12 @@ class CarMazeEnv(gym.Env):
     def __init__(self, scenario: str | None = None, maze_map: MapLike | None = None,
                  start_cell=None, start_heading_deg: float | None = None, goal_cell=None,
                  render_mode: str | None = None):
-        if scenario is not None:
-            sc = get_scenario(scenario, robot="car")
-            if maze_map is not None:
-                raise ValueError("give either scenario or maze_map, not both")
-            maze = sc.maze(CAR.cell_size)
-            start_cell = sc.start_cell if start_cell is None else start_cell
-            goal_cell = sc.goal_cell if goal_cell is None else goal_cell
-            if start_heading_deg is None:
-                start_heading_deg = sc.start_heading_deg
-            self.scenario_name = sc.name
-        else:
-            maze = Maze.load(TRAIN_MAP if maze_map is None else maze_map, cell_size=CAR.cell_size)
-            self.scenario_name = "custom"
+        maze, self.scenario_name, self._defaults = resolve_problem(
+            "car", CAR.cell_size, scenario, maze_map, start_cell, start_heading_deg, goal_cell)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unsupported render_mode {render_mode!r}; use None or 'rgb_array'")
         self.maze = maze
         self.render_mode = render_mode
-        self._defaults = {
-            "start_cell": None if start_cell is None else maze.check_free_cell(start_cell, "start"),
-            "goal_cell": None if goal_cell is None else maze.check_free_cell(goal_cell, "goal"),
-            "start_heading_deg": start_heading_deg,
-        }
         n = CAR.local_map_size
         xmin, xmax, ymin, ymax = maze.bounds
         diag = float(np.hypot(xmax - xmin, ymax - ymin))
