@@ -8,6 +8,7 @@ and path length per scenario. Seeds start at 1000, far from the benchmark's test
 Example::
 
     python -m benchmarks.tune_baselines rrt --set max_steps=64 --set goal_bias=0.1 --seeds 5
+    python -m benchmarks.tune_baselines ditree --robot ant --set execute_steps=4 --budget 60
 """
 
 from __future__ import annotations
@@ -25,15 +26,18 @@ from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
 SEED0 = 1000
 
 
-def _trial(args: tuple[str, dict, str, int, float]) -> dict:
-    planner_name, params, scenario, seed, budget = args
+ENV_PREFIX = {"car": "CarMaze", "ant": "AntMaze"}
+
+
+def _trial(args: tuple[str, dict, str, int, float, str]) -> dict:
+    planner_name, params, scenario, seed, budget, robot = args
     import gymnasium as gym
     import numpy as np
 
     import ditree_envs  # noqa: F401  (registers the envs)
     from planners import make_planner
 
-    env = gym.make(f"CarMaze-{scenario}-v0")
+    env = gym.make(f"{ENV_PREFIX[robot]}-{scenario}-v0")
     env.reset(seed=0)
     problem = env.unwrapped.planning_problem()
     planner = make_planner(planner_name, **params)
@@ -62,6 +66,7 @@ def _parse_value(text: str):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("planner")
+    ap.add_argument("--robot", choices=sorted(ENV_PREFIX), default="car")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a planner tunable (repeatable)")
     ap.add_argument("--scenarios", nargs="+", default=VALIDATION_ORDER)
@@ -76,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     for kv in a.set:
         k, _, v = kv.partition("=")
         params[k] = _parse_value(v)
-    jobs = [(a.planner, params, sc, SEED0 + k, a.budget) for sc in a.scenarios for k in range(a.seeds)]
+    jobs = [(a.planner, params, sc, SEED0 + k, a.budget, a.robot)
+            for sc in a.scenarios for k in range(a.seeds)]
     ctx = mp.get_context("spawn")
     rows = []
     with ctx.Pool(1, maxtasksperchild=1) as pool:

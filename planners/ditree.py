@@ -7,6 +7,10 @@ otherwise the tree's random target), for a 64-step edge built closed-loop ``exec
 at a time with a fresh local map per chunk. Every state of the edge is checked for collision, so
 returned paths are collision-free and dynamically feasible whatever the policy proposes.
 
+Tunables left at 0 take the robot's default (:data:`ROBOT_DEFAULTS`): the car executes 16 actions
+per policy call, the ant 2 (its chunks are 16 actions long, as in the paper); edges are 64 steps
+for both. The results record the resolved values.
+
 Loading the policy (about 1 s, once per planner object) happens before the budget's clock starts,
 as a deployed planner loads its network once; ``PlanResult.extra["policy_load_s"]`` records it.
 
@@ -19,6 +23,7 @@ expansions were measured too and made it slower; both stay available as tunables
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -28,6 +33,16 @@ from .base import PlanResult, param
 from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
+#: What a tunable left at 0 means, per robot.
+ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16},
+                  "ant": {"edge_steps": 64, "execute_steps": 2}}
+
+
+def resolve_robot_defaults(cfg, defaults: dict[str, dict], robot: str):
+    """``cfg`` with every field that is 0 and has a default for ``robot`` replaced by it."""
+    own = defaults.get(robot, {})
+    return dataclasses.replace(cfg, **{k: v for k, v in own.items() if getattr(cfg, k) == 0})
+
 
 @dataclass
 class DiTreeConfig(BackboneConfig):
@@ -35,9 +50,11 @@ class DiTreeConfig(BackboneConfig):
 
     diffusion_goal_bias: float = param(0.85, "probability that an edge's policy target is the true "
                                              "goal rather than the tree's random target (paper: 0.85)")
-    edge_steps: int = param(64, "env steps per edge (paper: 64 = 1.28 s)")
-    execute_steps: int = param(16, "actions executed per policy call before re-planning from the "
-                                   "new state with a fresh local map (paper: 8; 16 measured faster)")
+    edge_steps: int = param(0, "env steps per edge; 0: the robot's default, 64 (paper: 64, "
+                               "1.28 s for the car, 3.2 s for the ant)")
+    execute_steps: int = param(0, "actions executed per policy call before re-planning from the new "
+                                  "state with a fresh local map; 0: the robot's default (car 16, "
+                                  "measured faster than the paper's 8; ant 2, the paper's)")
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
     uniform_fraction: float = param(0.0, "share of expansions that use uniform random actions "
                                          "(held 8 steps) instead of the policy")
@@ -57,7 +74,7 @@ class DiTree:
     def _backbone(self, robot: str) -> RRTBackbone:
         if robot not in self._backbones:
             from .learning.sampler import FlowSampler  # torch only when DiTree is used
-            c = self.cfg
+            c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, robot)
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)

@@ -6,6 +6,9 @@ past ``max_steps`` is abandoned and a new one starts from the start, until a rol
 goal or the budget runs out. ``parallel_rollouts`` rollouts advance in lock-step so that one
 batched policy call serves them all (the paper ran one at a time); each is independent, so the
 first to reach the goal is the answer.
+
+Tunables left at 0 take the robot's default: the car executes 8 actions per call and gives up a
+rollout after 4,000 steps, the ant 2 and 1,000 (the paper's settings, FACTS §8).
 """
 
 from __future__ import annotations
@@ -18,16 +21,22 @@ import numpy as np
 from ditree_envs.problem import PlanningProblem
 
 from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
+from .ditree import resolve_robot_defaults
 from .tree import finish_path
+
+#: What a tunable left at 0 means, per robot.
+ROBOT_DEFAULTS = {"car": {"execute_steps": 8, "max_steps": 4000},
+                  "ant": {"execute_steps": 2, "max_steps": 1000}}
 
 
 @dataclass
 class DPConfig:
     """DP's tunables."""
 
-    execute_steps: int = param(8, "actions executed per policy call (paper: 8)")
-    max_steps: int = param(4000, "steps before a rollout is abandoned and restarted (paper: 500 "
-                                 "policy calls = 4,000 steps)")
+    execute_steps: int = param(0, "actions executed per policy call; 0: the robot's default "
+                                  "(paper: car 8, ant 2)")
+    max_steps: int = param(0, "steps before a rollout is abandoned and restarted; 0: the robot's "
+                              "default (paper: 500 policy calls = car 4,000, ant 1,000 steps)")
     parallel_rollouts: int = param(8, "rollouts advanced together in one batched policy call")
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
     checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
@@ -40,14 +49,15 @@ class DP:
 
     def __init__(self, **params):
         self.cfg = DPConfig(**params)
-        if self.cfg.parallel_rollouts < 1 or self.cfg.execute_steps < 1 or self.cfg.max_steps < 1:
-            raise ValueError("parallel_rollouts, execute_steps and max_steps must be >= 1")
+        if self.cfg.parallel_rollouts < 1 or self.cfg.execute_steps < 0 or self.cfg.max_steps < 0:
+            raise ValueError("parallel_rollouts must be >= 1, execute_steps and max_steps >= 0 "
+                             "(0: the robot's default)")
         self._samplers: dict[str, object] = {}
 
     def _sampler(self, robot: str):
         if robot not in self._samplers:
             from .learning.sampler import FlowSampler
-            c = self.cfg
+            c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, robot)
             self._samplers[robot] = FlowSampler(checkpoint=c.checkpoint or None, robot=robot, goal_bias=1.0,
                                                 execute_steps=c.execute_steps, edge_steps=c.execute_steps,
                                                 euler_steps=c.euler_steps)
@@ -60,7 +70,7 @@ class DP:
         deadline = Deadline(budget_s)
         rng = np.random.default_rng(seed)
         timer = PhaseTimer()
-        c = self.cfg
+        c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, problem.robot.name)
         R, E = c.parallel_rollouts, c.execute_steps
         states = np.tile(problem.start, (R, 1))
         prev = np.zeros((R, problem.action_dim))

@@ -271,15 +271,23 @@ class AntRobot:
         return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
     # --- observation ----------------------------------------------------------------------
-    def local_map(self, maze: Maze, states: np.ndarray) -> np.ndarray:
-        """World-aligned 16 x 16 crops at 1 m per sample (a 16 m window), ``[B, 16, 16]``."""
+    def local_map(self, maze: Maze, states: np.ndarray, yaw_frame: bool = False) -> np.ndarray:
+        """16 x 16 crops at 1 m per sample (a 16 m window), ``[B, 16, 16]``: world-aligned (the
+        env's observation), or with ``yaw_frame`` turned with the torso's yaw (rows = the torso's
+        left axis, columns = its forward axis, as the car's map)."""
         s = np.asarray(states, dtype=np.float64).reshape(-1, STATE_DIM)
-        return _sampler(maze)(s[:, :2], None)
+        return _sampler(maze)(s[:, :2], self.heading(s) if yaw_frame else None)
 
-    def relative_goal(self, states: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """The goal relative to the torso in the world frame (the ant's map is not rotated
-        either), ``[..., 2]``."""
-        return np.asarray(goal, dtype=np.float64) - np.asarray(states, dtype=np.float64)[..., :2]
+    def relative_goal(self, states: np.ndarray, goal: np.ndarray, yaw_frame: bool = False) -> np.ndarray:
+        """The goal relative to the torso, ``[..., 2]``: in the world frame, or with
+        ``yaw_frame`` in the torso's yaw frame ``(forward, left)``."""
+        s = np.asarray(states, dtype=np.float64)
+        d = np.asarray(goal, dtype=np.float64) - s[..., :2]
+        if not yaw_frame:
+            return d
+        h = self.heading(s)
+        c, sn = np.cos(h), np.sin(h)
+        return np.stack([c * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + c * d[..., 1]], axis=-1)
 
     # --- states ---------------------------------------------------------------------------
     def start_state(self, xy, heading_deg: float = 0.0) -> np.ndarray:

@@ -33,7 +33,7 @@ FORMAT = "ditree-flow-policy"
 FORMAT_VERSION = 1
 
 #: What each robot's policy must look like: action size and local-map side.
-ROBOT_SHAPES = {"car": {"action_dim": 2, "map_size": 20}}
+ROBOT_SHAPES = {"car": {"action_dim": 2, "map_size": 20}, "ant": {"action_dim": 8, "map_size": 16}}
 
 _REQUIRED = ("format", "format_version", "robot", "model_config", "normalization", "dataset_id",
              "training", "state_dict")
@@ -124,9 +124,26 @@ def load_checkpoint(path: str | Path, robot: str | None = None) -> Checkpoint:
             if getattr(cfg, key) != want:
                 raise CheckpointError(f"{path}: {key} is {getattr(cfg, key)} but robot "
                                       f"{payload['robot']!r} needs {want}")
+    _check_features(path, payload["robot"], cfg, payload["normalization"])
     return Checkpoint(robot=payload["robot"], model_config=cfg, normalization=payload["normalization"],
                       state_dict=payload["state_dict"], dataset_id=payload["dataset_id"],
                       training=payload["training"], path=str(path))
+
+
+def _check_features(path, robot: str, cfg: ModelConfig, normalization: Any) -> None:
+    """The network's feature width must be what this ditree builds for the robot."""
+    from .features import FEATURES
+    from .policy import GOAL_SCALES
+
+    features = FEATURES.get(robot)
+    if features is None or not isinstance(normalization, dict):
+        return
+    scales = normalization.get("goal_scales", GOAL_SCALES)
+    want = features.obs_dim + cfg.action_dim + 2 + len(scales)
+    if cfg.cond_dim != want:
+        raise CheckpointError(f"{path}: the network takes {cfg.cond_dim} robot features but this ditree "
+                              f"builds {want} for the {robot} (another feature version?); retrain with "
+                              f"`ditree-train {robot}`")
 
 
 def build_model(ckpt: Checkpoint) -> FlowNet:

@@ -1,9 +1,17 @@
 """Training samples for the flow policy, built in memory from a Minari dataset.
 
-Each episode holds observations ``state[T+1, 6]``, ``goal[T+1, 2]`` (car frame) and
-``local_map[T+1, N, N]``, and ``actions[T, 2]``. Every step ``t = 0 .. T-1`` gives one sample:
+Each episode holds the robot's states ``state[T+1, n]``, the goal relative to the robot
+``goal[T+1, 2]`` (the car's frame for the car, world-aligned for the ant), ``local_map[T+1, N, N]``
+and ``actions[T, m]``. Two dataset layouts are read: the car's (observations ``state``, ``goal``,
+``local_map``) and the goal-env layout of the ant (``observation``, ``achieved_goal``,
+``desired_goal``, ``local_map``: the state is ``achieved_goal`` followed by ``observation``).
+For a robot whose policy works in its yaw frame (the ant, :mod:`planners.learning.features`) the
+map and the relative goal are recomputed from the states on the dataset's map (its ditree
+metadata's ``map_name``), exactly as the sampler computes them at planning time. Every step ``t = 0 .. T-1``
+gives one sample:
 
-    * the local map, ``(v, D, delta)`` and the relative goal at ``t``;
+    * the local map, the robot features (:mod:`planners.learning.features`) and the relative
+      goal at ``t``;
     * the previous action ``a[t-1]``, zeros (physical units) at ``t = 0`` -- exactly what the
       sampler passes at the root of the tree, and normalised like every other action;
     * the target chunk ``a[t : t+T_chunk]``. Windows that run past the end of the episode are
@@ -11,8 +19,10 @@ Each episode holds observations ``state[T+1, 6]``, ``goal[T+1, 2]`` (car frame) 
       ``T_chunk`` steps of every episode, which the paper's code drops) stays in the data; the
       first actions of such a window, the ones executed, are always real.
 
-Episodes that end in a collision (a negative final reward) are left out. The mirror
-augmentation (:func:`planners.learning.policy.mirror`) is applied per batch with probability 0.5.
+Episodes that end in a collision (a negative final reward) are left out (the ant's datasets
+hold only the clean part of each episode already). The mirror augmentation
+(:func:`planners.learning.policy.mirror`) is applied per batch with the given probability, for the
+robots that have the symmetry.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .features import RobotFeatures, robot_features
 from .policy import Normalization, mirror
 
 
@@ -34,30 +45,69 @@ class Episode:
     actions: np.ndarray
 
 
-def load_minari_episodes(dataset_id: str) -> list[Episode]:
-    """Read every collision-free episode of a local Minari dataset (never downloads)."""
+def _episode_arrays(obs: dict, dataset_id: str, features: RobotFeatures,
+                    maze=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(state, relative goal, local_map)`` of one episode in either layout (module docstring)."""
+    if "local_map" not in obs:
+        raise KeyError(f"dataset {dataset_id!r}: observations lack 'local_map' (have {list(obs)})")
+    if "state" in obs and "goal" in obs:
+        return np.asarray(obs["state"]), np.asarray(obs["goal"]), np.asarray(obs["local_map"])
+    if all(k in obs for k in ("observation", "achieved_goal", "desired_goal")):
+        state = np.concatenate([np.asarray(obs["achieved_goal"]), np.asarray(obs["observation"])], axis=-1)
+        if state.shape[-1] != features.state_dim:
+            return state, np.zeros((len(state), 2)), np.asarray(obs["local_map"])  # rejected by the caller
+        body = features.robot_object()
+        goal = np.asarray(obs["desired_goal"])
+        if features.yaw_frame:
+            local_map, rel = features.view(body, maze, state, goal)
+            return state, rel, local_map
+        return state, body.relative_goal(state, goal), np.asarray(obs["local_map"])
+    raise KeyError(f"dataset {dataset_id!r}: observations need 'state', 'goal', 'local_map' (car) or "
+                   f"'observation', 'achieved_goal', 'desired_goal', 'local_map' (ant); have {list(obs)}")
+
+
+def load_minari_episodes(dataset_id: str, robot: str = "car") -> list[Episode]:
+    """Read every collision-free episode of a local Minari dataset (never downloads).
+
+    Raises:
+        FileNotFoundError: no such local dataset. KeyError: the observations lack a key.
+        ValueError: no usable episode, or the states do not fit ``robot``.
+    """
     import minari
 
+    features = robot_features(robot)
     try:
         ds = minari.load_dataset(dataset_id)
     except Exception as e:
         raise FileNotFoundError(f"Minari dataset {dataset_id!r} could not be loaded ({e}); create it with "
-                                "`ditree-dataset car` or set MINARI_DATASETS_PATH") from e
+                                f"`ditree-dataset {robot}` or set MINARI_DATASETS_PATH") from e
+    maze = _dataset_maze(ds, dataset_id, features) if features.yaw_frame else None
     episodes = []
     for ep in ds.iterate_episodes():
-        obs = ep.observations
-        for key in ("state", "goal", "local_map"):
-            if key not in obs:
-                raise KeyError(f"dataset {dataset_id!r}: observations lack {key!r} (have {list(obs)})")
+        state, goal, local_map = _episode_arrays(ep.observations, dataset_id, features, maze)
+        if state.shape[-1] != features.state_dim:
+            raise ValueError(f"dataset {dataset_id!r} holds {state.shape[-1]}-D states, but the "
+                             f"{robot} has {features.state_dim}: is it another robot's dataset?")
         if len(ep.actions) == 0:
             continue
         if ep.rewards is not None and len(ep.rewards) and float(ep.rewards[-1]) < 0:
             continue
-        episodes.append(Episode(np.asarray(obs["state"]), np.asarray(obs["goal"]),
-                                np.asarray(obs["local_map"]), np.asarray(ep.actions)))
+        episodes.append(Episode(state, goal, local_map, np.asarray(ep.actions)))
     if not episodes:
         raise ValueError(f"dataset {dataset_id!r} has no usable episodes")
     return episodes
+
+
+def _dataset_maze(ds, dataset_id: str, features: RobotFeatures):
+    """The maze a dataset was recorded on, from its ditree metadata, at the robot's cell size."""
+    from ditree_envs.maze import Maze
+
+    meta = ds.storage.metadata.get("ditree") or {}
+    name = meta.get("map_name")
+    if not name:
+        raise KeyError(f"dataset {dataset_id!r} does not record its map (metadata 'ditree' -> 'map_name'), "
+                       f"which the {features.robot}'s policy inputs are recomputed on")
+    return Maze.load(name, cell_size=features.robot_object().cell_size)
 
 
 class ChunkDataset:
@@ -66,12 +116,14 @@ class ChunkDataset:
     Args:
         episodes: the episodes.
         horizon: actions per target chunk.
+        features: the robot's features (default: the car's).
     """
 
-    def __init__(self, episodes: list[Episode], horizon: int):
+    def __init__(self, episodes: list[Episode], horizon: int, features: RobotFeatures | None = None):
         if not episodes:
             raise ValueError("no episodes")
         self.horizon = int(horizon)
+        self.features = features if features is not None else robot_features("car")
         maps, obs, goals, acts, prev, last = [], [], [], [], [], []
         offset = 0
         for ep in episodes:
@@ -80,7 +132,7 @@ class ChunkDataset:
                 raise ValueError(f"episode with {T} actions has too few observations")
             a = np.asarray(ep.actions, dtype=np.float32)
             maps.append(np.asarray(ep.local_map[:T] > 0.5, dtype=np.uint8))
-            obs.append(np.asarray(ep.state[:T, 3:6], dtype=np.float32))
+            obs.append(np.asarray(self.features.robot_obs(ep.state[:T]), dtype=np.float32))
             goals.append(np.asarray(ep.goal[:T], dtype=np.float32))
             acts.append(a)
             prev.append(np.concatenate([np.zeros((1, a.shape[1]), np.float32), a[:-1]]))
@@ -98,9 +150,12 @@ class ChunkDataset:
         return len(self.actions)
 
     def normalization(self, action_low, action_high, mirrored: bool = True) -> Normalization:
-        """Dataset statistics (see :meth:`Normalization.from_data`)."""
+        """Dataset statistics (see :meth:`Normalization.from_data`), with the robot's symmetry
+        indices and goal scales."""
+        f = self.features
         return Normalization.from_data(self.actions, self.robot_obs, action_low, action_high,
-                                       mirrored=mirrored)
+                                       lateral_action=f.lateral_action, lateral_obs=f.lateral_obs,
+                                       mirrored=mirrored and f.mirrorable, goal_scales=f.goal_scales)
 
     def batch(self, idx: np.ndarray, rng: np.random.Generator | None = None,
               mirror_p: float = 0.0, norm: Normalization | None = None) -> tuple[np.ndarray, ...]:

@@ -7,18 +7,21 @@ paper's code normalises v, D and delta at planning time only: FACTS ยง13.1 and ย
 
 Raw observation (all in physical units, batched):
     * ``local_map[B, N, N]``: 0 free / 1 wall, robot frame (rows = left axis, columns = forward);
-    * ``robot_obs[B, 3]``: the car's ``(v, D, delta)``;
+    * ``robot_obs[B, k]``: the robot's features (:mod:`planners.learning.features`; the car's
+      ``(v, D, delta)``, the ant's 29 posture and velocity values);
     * ``prev_action[B, m]``: the last executed action (zeros at the root);
-    * ``rel_goal[B, 2]``: the target in the robot frame ``(forward, left)`` [m].
+    * ``rel_goal[B, 2]``: the target relative to the robot [m] (the car: in its frame
+      ``(forward, left)``; the ant: world-aligned, like its map).
 
 Network inputs:
     * the map rescaled to -1 (free) / +1 (wall);
     * ``(robot_obs - mean) / std`` and ``(prev_action - mean) / std`` with the dataset statistics
       (the previous action is normalised like any other action, zeros included);
-    * goal features ``(u_fwd, u_left, tanh(r / 4), tanh(r / 16))``: the exact direction
+    * goal features ``(u_1, u_2, tanh(r / s_1), tanh(r / s_2))``: the exact direction
       ``u = g / sqrt(r^2 + 0.01)`` at every range, and the distance ``r`` squashed at the scale
-      of the 4 m local window and at maze scale, so a goal 10 m away still differs from one 20 m
-      away (a per-component ``tanh`` would saturate both and blur the direction).
+      of the local window and at maze scale (car 4 m and 16 m, ant 8 m and 32 m; stored in the
+      normalisation), so a goal 10 m away still differs from one 20 m away (a per-component
+      ``tanh`` would saturate both and blur the direction).
 
 Actions are modelled in normalised space ``(a - mean) / std`` and mapped back with
 ``a * std + mean`` then clipped to the robot's action bounds.
@@ -36,8 +39,7 @@ import torch
 from .checkpoint import Checkpoint, CheckpointError, build_model, load_checkpoint
 from .model import FlowNet
 
-GOAL_SCALES = (4.0, 16.0)
-COND_DIM = 3 + 2 + 2 + len(GOAL_SCALES)
+GOAL_SCALES = (4.0, 16.0)  # the car's; checkpoints made before the ant store none
 BACKENDS = ("torch", "torchscript", "onnxruntime")
 DEFAULT_BACKEND = "auto"  # ONNX Runtime where installed (fastest measured), else TorchScript
 _STD_FLOOR = 1e-3
@@ -49,10 +51,11 @@ class Normalization:
 
     Attributes:
         action_mean, action_std: ``[m]`` over all actions of the dataset.
-        robot_obs_mean, robot_obs_std: ``[3]`` over the ``(v, D, delta)`` of every sample.
+        robot_obs_mean, robot_obs_std: ``[k]`` over the robot features of every sample.
         action_low, action_high: ``[m]`` the robot's action bounds (outputs are clipped to them).
         lateral_action: index of the action that mirrors (``u_delta``), or -1.
         lateral_obs: index of the robot observation that mirrors (``delta``), or -1.
+        goal_scales: the distance scales [m] of the goal features.
     """
 
     action_mean: np.ndarray
@@ -63,6 +66,7 @@ class Normalization:
     action_high: np.ndarray
     lateral_action: int = 1
     lateral_obs: int = 2
+    goal_scales: tuple[float, ...] = GOAL_SCALES
 
     def __post_init__(self) -> None:
         for name in ("action_mean", "action_std", "robot_obs_mean", "robot_obs_std", "action_low",
@@ -73,11 +77,15 @@ class Normalization:
             setattr(self, name, arr)
         if (self.action_std <= 0).any() or (self.robot_obs_std <= 0).any():
             raise ValueError("normalisation standard deviations must be positive")
+        self.goal_scales = tuple(float(x) for x in self.goal_scales)
+        if not self.goal_scales or min(self.goal_scales) <= 0:
+            raise ValueError(f"goal_scales must be positive, got {self.goal_scales}")
 
     @classmethod
     def from_data(cls, actions: np.ndarray, robot_obs: np.ndarray, action_low, action_high,
-                  lateral_action: int = 1, lateral_obs: int = 2, mirrored: bool = True) -> Normalization:
-        """Statistics of ``actions[N, m]`` and ``robot_obs[N, 3]``.
+                  lateral_action: int = 1, lateral_obs: int = 2, mirrored: bool = True,
+                  goal_scales: tuple[float, ...] = GOAL_SCALES) -> Normalization:
+        """Statistics of ``actions[N, m]`` and ``robot_obs[N, k]``.
 
         With ``mirrored`` (the mirror augmentation is on) the mean of the lateral dimensions is
         set to 0: the augmented data are symmetric, whatever the raw data's bias.
@@ -91,10 +99,12 @@ class Normalization:
             if lateral_obs >= 0:
                 o_mean[lateral_obs] = 0.0
                 o_std[lateral_obs] = max(np.sqrt(np.mean(robot_obs[:, lateral_obs] ** 2)), _STD_FLOOR)
-        return cls(a_mean, a_std, o_mean, o_std, action_low, action_high, lateral_action, lateral_obs)
+        return cls(a_mean, a_std, o_mean, o_std, action_low, action_high, lateral_action, lateral_obs,
+                   goal_scales)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v)
+                for k, v in self.__dict__.items()}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Normalization:
@@ -120,7 +130,7 @@ def condition_features(norm: Normalization, local_map: np.ndarray, robot_obs: np
     g = np.asarray(rel_goal, dtype=np.float32)
     r = np.sqrt((g * g).sum(-1, keepdims=True))
     u = g / np.sqrt(r * r + 0.01)
-    goal = [u] + [np.tanh(r / s) for s in GOAL_SCALES]
+    goal = [u] + [np.tanh(r / s) for s in norm.goal_scales]
     cond = np.concatenate([o, p] + goal, axis=-1).astype(np.float32)
     return m, cond
 
@@ -131,7 +141,12 @@ def mirror(local_map: np.ndarray, robot_obs: np.ndarray, prev_action: np.ndarray
 
     Flips the map's lateral (row) axis and negates the goal's lateral component, ``delta`` and
     every ``u_delta`` (the previous action's and the chunk's). Returns new arrays.
+
+    Raises:
+        ValueError: the robot has no mirror symmetry (``lateral_action`` and ``lateral_obs`` -1).
     """
+    if norm.lateral_action < 0 and norm.lateral_obs < 0:
+        raise ValueError("this robot's features have no mirror symmetry; train with mirror_p = 0")
     local_map = local_map[..., ::-1, :].copy()
     robot_obs = robot_obs.copy()
     prev_action = prev_action.copy()
@@ -259,7 +274,7 @@ class FlowPolicy:
         """Sample one action chunk per observation: ``obs`` -> ``actions[B, T, m]`` (physical, clipped).
 
         Args:
-            obs: ``local_map[B,N,N]``, ``robot_obs[B,3]``, ``prev_action[B,m]``, ``rel_goal[B,2]``.
+            obs: ``local_map[B,N,N]``, ``robot_obs[B,k]``, ``prev_action[B,m]``, ``rel_goal[B,2]``.
             noise: the starting noise ``[B, T, m]``; drawn from ``rng`` (or a fresh seeded-by-OS
                 generator) when None.
             rng: numpy generator for the noise.

@@ -2,9 +2,10 @@
 
 :class:`FlowSampler` implements the tree's action-sampler protocol: given K tree states and K
 targets it returns K action chunks, batched in one network call. Per state it builds what the
-policy was trained on -- the local map (``problem.local_map``), the target in the robot frame,
-``(v, D, delta)`` and the previous action -- and samples a chunk from noise drawn from the
-caller's numpy generator, so a seeded planner is reproducible.
+policy was trained on -- the local map and the target relative to the robot (in the frame the
+robot's policy uses),
+the robot features (:mod:`planners.learning.features`) and the previous action -- and samples a
+chunk from noise drawn from the caller's numpy generator, so a seeded planner is reproducible.
 """
 
 from __future__ import annotations
@@ -16,12 +17,10 @@ from typing import Any
 import numpy as np
 
 from .checkpoint import CheckpointError, load_checkpoint
+from .features import robot_features
 from .policy import FlowPolicy
 
-SHIPPED = {"car": "carmaze.pt"}
-
-# The robot-observation slice of each robot's state the policy is conditioned on.
-ROBOT_OBS = {"car": slice(3, 6)}  # (v, D, delta)
+SHIPPED = {"car": "carmaze.pt", "ant": "antmaze.pt"}
 
 
 def default_checkpoint(robot: str = "car") -> Path:
@@ -77,7 +76,7 @@ class FlowSampler:
         self.goal_bias = float(goal_bias)
         self.execute_steps = int(execute_steps)
         self.edge_steps = int(edge_steps)
-        self._obs = ROBOT_OBS[robot]
+        self._features = robot_features(robot)
 
     @property
     def horizon(self) -> int:
@@ -93,8 +92,9 @@ class FlowSampler:
         if prev_actions is None:
             prev_actions = np.zeros((K, problem.action_dim))
         prev_actions = np.broadcast_to(np.asarray(prev_actions, dtype=np.float64), (K, problem.action_dim))
-        return {"local_map": problem.local_map(states), "robot_obs": states[:, self._obs],
-                "prev_action": prev_actions, "rel_goal": problem.robot.relative_goal(states, targets)}
+        local_map, rel_goal = self._features.view(problem.robot, problem.maze, states, targets)
+        return {"local_map": local_map, "robot_obs": self._features.robot_obs(states),
+                "prev_action": prev_actions, "rel_goal": rel_goal}
 
     def sample(self, problem, states: np.ndarray, targets: np.ndarray, *args: Any,
                prev_actions: np.ndarray | None = None, rng: np.random.Generator | None = None,

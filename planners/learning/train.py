@@ -1,6 +1,6 @@
 """``ditree-train``: fit the flow-matching policy to an expert Minari dataset.
 
-    ditree-train car [--dataset ID] [--steps N] [--out DIR] [--ship]
+    ditree-train car|ant [--dataset ID] [--steps N] [--out DIR] [--ship]
 
 Conditional flow matching (rectified flow: ``z_t = t a + (1 - t) eps``, target velocity
 ``a - eps``, MSE) with AdamW, a cosine learning-rate schedule after a linear warm-up, and EMA
@@ -9,10 +9,16 @@ a GPU is used when present.
 
 Into ``--out`` it writes ``last.pt`` (everything needed to resume: rerunning the same command
 continues from it), ``final.pt`` (the policy checkpoint of :mod:`planners.learning.checkpoint`),
-``loss.png`` and ``log.jsonl`` (one line per validation). Validation is closed-loop: 16 policy
-rollouts per validation scenario (ValSmall, ValLarge, ValXL; never the test scenarios),
-executing 8 actions per call, goal-conditioned, scored by success, collision and best distance
-to the goal. ``--ship`` also copies the final checkpoint to ``planners/checkpoints/carmaze.pt``.
+``best.pt`` (the policy at the validation with the highest mean rollout success), ``loss.png`` and
+``log.jsonl`` (one line per validation). Validation is closed-loop: 16 policy rollouts per
+validation scenario (ValSmall, ValLarge, ValXL; never the test scenarios), executing the robot's
+``execute_steps`` actions per call (car 8, ant 2), goal-conditioned, scored by success, collision
+and best distance to the goal. ``--ship`` also copies the best checkpoint (the final one when no
+rollouts ran) into the package, ``planners/checkpoints/carmaze.pt`` or ``antmaze.pt``.
+
+The robot decides the network's shapes and features (:mod:`planners.learning.features`): the car
+64-action chunks of 2-D actions on a 20 x 20 map, the ant 16-action chunks of 8 torques on a
+16 x 16 map.
 """
 
 from __future__ import annotations
@@ -32,11 +38,13 @@ import torch
 
 from .checkpoint import Checkpoint, atomic_save, read_payload, save_checkpoint
 from .data import ChunkDataset, load_minari_episodes, split_episodes
+from .features import robot_features
 from .model import FlowNet, ModelConfig, parameter_count
-from .policy import COND_DIM, FlowPolicy, Normalization, condition_features
+from .policy import FlowPolicy, Normalization, condition_features
 
-DEFAULT_DATASET = {"car": "ditree/carmaze-train-expert-v0"}
-SHIPPED_NAME = {"car": "carmaze.pt"}
+DEFAULT_DATASET = {"car": "ditree/carmaze-train-expert-v0", "ant": "ditree/antmaze-train-expert-v0"}
+SHIPPED_NAME = {"car": "carmaze.pt", "ant": "antmaze.pt"}
+ENV_PREFIX = {"car": "CarMaze", "ant": "AntMaze"}
 VALIDATION_SCENARIOS = ("ValSmall", "ValLarge", "ValXL")
 
 
@@ -108,15 +116,15 @@ def flow_matching_loss(model: FlowNet, batch: tuple[np.ndarray, ...], norm: Norm
 
 
 # --- validation rollouts -----------------------------------------------------------------------
-def validation_problems(names=VALIDATION_SCENARIOS) -> dict[str, Any]:
-    """The car's validation scenarios as PlanningProblems (never the test scenarios)."""
+def validation_problems(names=VALIDATION_SCENARIOS, robot: str = "car") -> dict[str, Any]:
+    """A robot's validation scenarios as PlanningProblems (never the test scenarios)."""
     import gymnasium as gym
 
     import ditree_envs  # noqa: F401  (registers the env ids)
 
     out = {}
     for name in names:
-        env = gym.make(f"CarMaze-{name}-v0").unwrapped
+        env = gym.make(f"{ENV_PREFIX[robot]}-{name}-v0").unwrapped
         env.reset(seed=0)
         out[name] = env.planning_problem()
     return out
@@ -130,6 +138,7 @@ def rollout(policy: FlowPolicy, problem, n: int, max_steps: int, execute: int,
     every step is checked for collision and goal. Returns success and collision rates, the mean
     best distance to the goal, and the mean steps to the goal over the successes (None if none).
     """
+    features = robot_features(policy.robot)
     states = np.repeat(problem.start[None], n, axis=0)
     prev = np.zeros((n, problem.action_dim))
     alive = np.ones(n, bool)
@@ -142,8 +151,9 @@ def rollout(policy: FlowPolicy, problem, n: int, max_steps: int, execute: int,
         if len(idx) == 0:
             break
         s = states[idx]
-        obs = {"local_map": problem.local_map(s), "robot_obs": s[:, 3:6], "prev_action": prev[idx],
-               "rel_goal": problem.robot.relative_goal(s, problem.goal)}
+        local_map, rel_goal = features.view(problem.robot, problem.maze, s, problem.goal)
+        obs = {"local_map": local_map, "robot_obs": features.robot_obs(s), "prev_action": prev[idx],
+               "rel_goal": rel_goal}
         acts = policy.predict_action(obs, rng=rng)[:, :execute]
         traj = problem.propagate(s, acts)[:, 1:]
         hit = ~problem.is_valid(traj)
@@ -252,9 +262,8 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
     ema = EMA(model, cfg.ema_decay)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg.warmup_steps, cfg.steps))
-    from ditree_envs.car.robot import CAR
-
-    norm = train_ds.normalization(CAR.action_low, CAR.action_high, mirrored=cfg.mirror_p > 0)
+    body = robot_features(robot).robot_object()
+    norm = train_ds.normalization(body.action_low, body.action_high, mirrored=cfg.mirror_p > 0)
     rng = np.random.default_rng(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     history: dict[str, list] = {"step": [], "loss": [], "val_step": [], "val_loss": [],
@@ -285,6 +294,21 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
                      "model_config": mcfg.to_dict(), "dataset_id": dataset_id, "config": asdict(cfg)}, last)
         plot_curves(history, out / "loss.png")
 
+    def policy_checkpoint() -> Checkpoint:
+        n = max(1, len(history["loss"]) // 20)
+        training = {"config": asdict(cfg), "steps": step, "wall_s": round(wall, 1), "device": str(device),
+                    "final_train_loss": (float(np.mean(history["loss"][-n:])) if history["loss"]
+                                         else float("nan")),
+                    "final_val_loss": history["val_loss"][-1] if history["val_loss"] else None,
+                    "validation": history["rollouts"][-1] if history["rollouts"] else None,
+                    "validation_history": [{"step": s, **r} for s, r in zip(history["rollout_step"],
+                                                                            history["rollouts"])],
+                    "train_samples": len(train_ds), "train_episodes": train_ds.n_episodes,
+                    "parameters": parameter_count(model), "torch": str(torch.__version__)}
+        return Checkpoint(robot=robot, model_config=mcfg, normalization=norm.to_dict(),
+                          state_dict={k: v.detach().cpu().clone() for k, v in ema.model.state_dict().items()},
+                          dataset_id=dataset_id, training=training)
+
     def evaluate() -> None:
         record: dict[str, Any] = {"step": step, "wall_s": round(wall, 1)}
         if val_ds is not None:
@@ -296,6 +320,11 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
             history["rollout_step"].append(step)
             history["rollouts"].append(r)
             record["rollouts"] = r
+            if r["mean_success"] > history.get("best_success", -1.0):  # keep the best policy
+                history["best_success"] = r["mean_success"]
+                history["best_step"] = step
+                save_checkpoint(policy_checkpoint(), out / "best.pt")
+                record["best"] = True
         with open(out / "log.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
         if progress:
@@ -330,18 +359,7 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
     if not history["val_step"] or history["val_step"][-1] != step:
         evaluate()
     save_state()
-    n = max(1, len(history["loss"]) // 20)
-    training = {"config": asdict(cfg), "steps": step, "wall_s": round(wall, 1), "device": str(device),
-                "final_train_loss": float(np.mean(history["loss"][-n:])) if history["loss"] else float("nan"),
-                "final_val_loss": history["val_loss"][-1] if history["val_loss"] else None,
-                "validation": history["rollouts"][-1] if history["rollouts"] else None,
-                "validation_history": [{"step": s, **r} for s, r in zip(history["rollout_step"],
-                                                                        history["rollouts"])],
-                "train_samples": len(train_ds), "train_episodes": train_ds.n_episodes,
-                "parameters": parameter_count(model), "torch": str(torch.__version__)}
-    ckpt = Checkpoint(robot=robot, model_config=mcfg, normalization=norm.to_dict(),
-                      state_dict={k: v.detach().cpu().clone() for k, v in ema.model.state_dict().items()},
-                      dataset_id=dataset_id, training=training)
+    ckpt = policy_checkpoint()
     save_checkpoint(ckpt, out / "final.pt")
     return ckpt
 
@@ -364,37 +382,37 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
     p.add_argument("--ship", action="store_true",
-                   help="copy the final checkpoint into the package (planners/checkpoints/)")
+                   help="copy the best checkpoint (by validation success; else the final one) "
+                        "into the package (planners/checkpoints/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
-    if args.robot == "ant":
-        p.exit(2, "ditree-train: the ant policy is not available yet (no ant expert dataset); "
-                  "only `ditree-train car` works for now\n")
     torch.set_num_threads(1)
+    features = robot_features(args.robot)
     dataset_id = args.dataset or DEFAULT_DATASET[args.robot]
     out = args.out or Path("runs") / f"{args.robot}_train"
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       validate_every=args.validate_every, checkpoint_every=args.checkpoint_every,
-                      seed=args.seed)
+                      seed=args.seed, mirror_p=features.mirror_p, execute_steps=features.execute_steps,
+                      val_max_steps=features.val_max_steps, model=features.model_config().to_dict())
     try:
-        episodes = load_minari_episodes(dataset_id)
+        episodes = load_minari_episodes(dataset_id, robot=args.robot)
     except (FileNotFoundError, KeyError, ValueError) as e:
         p.exit(1, f"ditree-train: {e}\n")
     mcfg = ModelConfig.from_dict(cfg.model)
-    if mcfg.cond_dim != COND_DIM:
-        raise SystemExit(f"model cond_dim {mcfg.cond_dim} != feature size {COND_DIM}")
     train_eps, val_eps = split_episodes(episodes, cfg.val_fraction, cfg.seed)
-    train_ds = ChunkDataset(train_eps, mcfg.horizon)
-    val_ds = ChunkDataset(val_eps, mcfg.horizon)
+    train_ds = ChunkDataset(train_eps, mcfg.horizon, features)
+    val_ds = ChunkDataset(val_eps, mcfg.horizon, features)
     print(f"{dataset_id}: {len(episodes)} episodes, {len(train_ds)} training samples, "
           f"{len(val_ds)} held out; model {parameter_count(FlowNet(mcfg)):,} parameters", file=sys.stderr)
     ckpt = fit(train_ds, val_ds, cfg, out, robot=args.robot, dataset_id=dataset_id,
-               problems=validation_problems(), progress=not args.no_progress)
+               problems=validation_problems(robot=args.robot), progress=not args.no_progress)
     print(f"final checkpoint: {out / 'final.pt'}  loss curve: {out / 'loss.png'}", file=sys.stderr)
     if args.ship:
         dst = shipped_path(args.robot)
         dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(out / "final.pt", dst)
+        src = out / "best.pt" if (out / "best.pt").exists() else out / "final.pt"
+        shutil.copyfile(src, dst)
+        print(f"shipping {src}", file=sys.stderr)
         print(f"shipped: {dst} ({dst.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
     print(json.dumps({"final_train_loss": ckpt.training["final_train_loss"],
                       "final_val_loss": ckpt.training["final_val_loss"],

@@ -209,10 +209,11 @@ def test_training_resumes(dataset, tmp_path):
         fit(dataset, None, cfg, tmp_path, dataset_id="other-v0", progress=False)
 
 
-def test_ant_is_not_available_yet(capsys):
+def test_train_cli_names_a_missing_dataset(capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     with pytest.raises(SystemExit):
-        main(["ant"])
-    assert "not available yet" in capsys.readouterr().err
+        main(["ant", "--dataset", "test/absent-v0", "--out", str(tmp_path / "run")])
+    assert "test/absent-v0" in capsys.readouterr().err
 
 
 def test_validation_rollouts_run(trained):
@@ -370,4 +371,4 @@ def test_shipped_checkpoint_loads_and_samples():
     a = sampler.sample(problem, problem.start[None].repeat(4, 0), problem.goal, rng=np.random.default_rng(0))
     assert a.shape == (4, 64, 2) and np.isfinite(a).all()
     with pytest.raises(CheckpointError, match="no trained policy ships"):
-        default_checkpoint("ant")
+        default_checkpoint("rover")

@@ -1,0 +1,152 @@
+"""What each robot's policy sees besides the map: its observation features, goal scales, symmetry.
+
+One :class:`RobotFeatures` per robot is the single description that training
+(:mod:`planners.learning.data`, :mod:`planners.learning.train`) and planning
+(:class:`planners.learning.sampler.FlowSampler`) share, so the two build the same inputs:
+
+* **car**: ``(v, D, delta)``, the 3 dynamic states (position and heading are left out, as in the
+  paper; the map and the goal are in the car's frame). Mirror symmetry about the forward axis
+  (``u_delta`` and ``delta`` flip sign). Goal distance scales 4 m (the 4 m map window) and 16 m.
+* **ant**: everything in the torso's yaw frame, so the policy is invariant to the ant's yaw:
+  the 16 x 16 map turned with the yaw and the goal as ``(forward, left)`` of the torso
+  (:meth:`~ditree_envs.ant.robot.AntRobot.local_map` with ``yaw_frame``), and 29 values per
+  state: torso height, the torso orientation relative to its yaw as "rot6d" (the first two
+  columns of ``Rz(-yaw) R``, read from MuJoCo's (w, x, y, z) quaternion; the paper's code reads
+  it as (x, y, z, w), FACTS §6), the 8 hinge angles, the torso's linear velocity turned into the
+  yaw frame, and the 11 other velocities (MuJoCo's free-joint angular velocity is already in the
+  body frame). The paper conditions on a world-aligned map, a world-frame goal and the raw
+  orientation; trained that way on our expert data, the policy walked in the same world
+  direction whatever the goal (measured: docs/learning.md), because turning a world direction
+  into leg torques through the yaw had to be learned from the data. No mirror augmentation
+  (the paper's code has no ant branch either). Goal distance scales 8 m (half the 16 m map
+  window) and 32 m (maze scale).
+
+A robot's policy defaults (chunk length, map size) live here too, so ``ditree-train ant`` builds
+the ant's network without further flags.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+def _car_obs(states: np.ndarray) -> np.ndarray:
+    return np.asarray(states, dtype=np.float64)[..., 3:6]
+
+
+def quaternion_rot6d(q: np.ndarray) -> np.ndarray:
+    """``q[..., 4]`` as (w, x, y, z) -> the first two columns of its rotation matrix, ``[..., 6]``
+    (column-major: R00, R10, R20, R01, R11, R21). The quaternion need not be normalised."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+                     2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], axis=-1)
+
+
+def _ant_obs(states: np.ndarray) -> np.ndarray:
+    s = np.asarray(states, dtype=np.float64)
+    r = quaternion_rot6d(s[..., 3:7])  # columns x = r[0:3], y = r[3:6] of R
+    yaw = np.arctan2(r[..., 1], r[..., 0])
+    c, sn = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+    # Rz(-yaw) applied to each column: (c x + s y, -s x + c y, z)
+    cols = [np.stack([c[..., 0] * r[..., k] + sn[..., 0] * r[..., k + 1],
+                      -sn[..., 0] * r[..., k] + c[..., 0] * r[..., k + 1], r[..., k + 2]], axis=-1)
+            for k in (0, 3)]
+    v = s[..., 15:17]
+    v_yaw = np.concatenate([c * v[..., :1] + sn * v[..., 1:2], -sn * v[..., :1] + c * v[..., 1:2]], axis=-1)
+    return np.concatenate([s[..., 2:3], cols[0], cols[1], s[..., 7:15], v_yaw, s[..., 17:29]], axis=-1)
+
+
+@dataclass(frozen=True)
+class RobotFeatures:
+    """A robot's conditioning features and policy defaults.
+
+    Attributes:
+        robot: the robot's name ("car", "ant").
+        state_dim: length of the robot's state.
+        obs_dim: length of :meth:`robot_obs`' output.
+        goal_scales: the distance scales [m] of the goal features ``tanh(r / s)``.
+        lateral_action / lateral_obs: the action / observation index that changes sign under the
+            mirror augmentation, or -1 where the robot has no mirror symmetry in its features.
+        model: :class:`~planners.learning.model.ModelConfig` fields for this robot's network
+            (``cond_dim`` is derived).
+        execute_steps: actions executed per policy call in training's validation rollouts.
+        val_max_steps: steps per validation rollout.
+        mirror_p: the training default for the mirror augmentation.
+        yaw_frame: the map and the goal are taken in the robot's yaw frame (robots whose own
+            ``local_map`` / ``relative_goal`` are world-aligned by default, the ant).
+    """
+
+    robot: str
+    state_dim: int
+    obs_dim: int
+    goal_scales: tuple[float, ...]
+    lateral_action: int
+    lateral_obs: int
+    _obs: Callable[[np.ndarray], np.ndarray] = field(repr=False, compare=False)
+    model: dict[str, Any] = field(default_factory=dict, compare=False)
+    execute_steps: int = 8
+    val_max_steps: int = 1000
+    mirror_p: float = 0.5
+    yaw_frame: bool = False
+
+    @property
+    def mirrorable(self) -> bool:
+        return self.lateral_action >= 0 or self.lateral_obs >= 0
+
+    @property
+    def cond_dim(self) -> int:
+        """Length of the network's robot feature vector: observation, previous action, goal."""
+        action_dim = self.model.get("action_dim", 2)
+        return self.obs_dim + action_dim + 2 + len(self.goal_scales)
+
+    def robot_obs(self, states: np.ndarray) -> np.ndarray:
+        """``states[..., state_dim] -> [..., obs_dim]`` (float64, physical units)."""
+        s = np.asarray(states, dtype=np.float64)
+        if s.ndim == 0 or s.shape[-1] != self.state_dim:
+            raise ValueError(f"{self.robot} states must have shape [..., {self.state_dim}], got {s.shape}")
+        return self._obs(s)
+
+    def view(self, robot, maze, states: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What the policy sees around each state: ``(local_map[B, N, N], rel_goal[B, 2])`` of
+        ``targets[B, 2]`` (positions), in the frame this robot's policy is trained in."""
+        kw = {"yaw_frame": True} if self.yaw_frame else {}
+        s = np.asarray(states, dtype=np.float64).reshape(-1, self.state_dim)
+        return robot.local_map(maze, s, **kw), robot.relative_goal(s, targets, **kw)
+
+    def model_config(self, **overrides: Any):
+        """This robot's default :class:`ModelConfig`, with ``overrides``."""
+        from .model import ModelConfig
+
+        return ModelConfig(**{**self.model, "cond_dim": self.cond_dim, **overrides})
+
+    def robot_object(self):
+        """The robot model (dynamics, bounds) from ``ditree_envs`` (the ant imports MuJoCo)."""
+        if self.robot == "car":
+            from ditree_envs.car.robot import CAR
+            return CAR
+        from ditree_envs.ant.robot import ANT
+        return ANT
+
+
+FEATURES: dict[str, RobotFeatures] = {
+    "car": RobotFeatures("car", 6, 3, (4.0, 16.0), 1, 2, _car_obs,
+                         model=dict(horizon=64, action_dim=2, map_size=20),
+                         execute_steps=8, val_max_steps=1000, mirror_p=0.5),
+    "ant": RobotFeatures("ant", 29, 29, (8.0, 32.0), -1, -1, _ant_obs,
+                         model=dict(horizon=16, action_dim=8, map_size=16, widths=(64, 128, 256)),
+                         execute_steps=2, val_max_steps=1000, mirror_p=0.0, yaw_frame=True),
+}
+
+
+def robot_features(robot: str) -> RobotFeatures:
+    """The :class:`RobotFeatures` of ``robot``; ValueError naming the known robots otherwise."""
+    try:
+        return FEATURES[robot]
+    except KeyError:
+        raise ValueError(f"no policy features for robot {robot!r} (known: {sorted(FEATURES)})") from None
