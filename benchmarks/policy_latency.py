@@ -1,11 +1,12 @@
 """Latency of one flow-policy call per inference backend, on one CPU thread.
 
-    python -m benchmarks.policy_latency [--checkpoint PATH] [--repeats N]
+    python -m benchmarks.policy_latency [--robot car|ant] [--checkpoint PATH] [--repeats N]
 
 Times ``FlowPolicy.predict_action`` end to end (features, network, un-normalisation, clipping)
 at batch 1, 16 and 64 for torch eager, TorchScript and ONNX Runtime, and prints the median
-milliseconds per call and per chunk. Uses the shipped checkpoint when there is one, else a
-randomly initialised network of the default size (the cost does not depend on the weights).
+milliseconds per call and per chunk. Uses the robot's shipped checkpoint when there is one, else
+a randomly initialised network of the robot's default size (the cost does not depend on the
+weights).
 """
 
 from __future__ import annotations
@@ -19,32 +20,38 @@ import torch
 BATCHES = (1, 16, 64)
 
 
-def _policy(checkpoint: str | None, backend: str):
+def _policy(checkpoint: str | None, backend: str, robot: str = "car"):
     from planners.learning.checkpoint import CheckpointError
-    from planners.learning.model import FlowNet, ModelConfig
+    from planners.learning.features import robot_features
+    from planners.learning.model import FlowNet
     from planners.learning.policy import FlowPolicy, Normalization
     from planners.learning.sampler import default_checkpoint
 
     try:
-        path = checkpoint or default_checkpoint("car")
-        return FlowPolicy.from_checkpoint(path, robot="car", backend=backend), str(path)
+        path = checkpoint or default_checkpoint(robot)
+        return FlowPolicy.from_checkpoint(path, robot=robot, backend=backend), str(path)
     except CheckpointError:
         if checkpoint:
             raise
-    norm = Normalization(np.zeros(2), np.ones(2), np.zeros(3), np.ones(3), [-10, -2], [10, 2])
-    return FlowPolicy(FlowNet(ModelConfig()), norm, backend=backend), "random weights"
+    f = robot_features(robot)
+    cfg = f.model_config()
+    m = cfg.action_dim
+    norm = Normalization(np.zeros(m), np.ones(m), np.zeros(f.obs_dim), np.ones(f.obs_dim), -np.ones(m),
+                         np.ones(m), f.lateral_action, f.lateral_obs, f.goal_scales)
+    return FlowPolicy(FlowNet(cfg), norm, robot, backend=backend), "random weights"
 
 
-def _observation(batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    return {"local_map": (rng.random((batch, 20, 20)) < 0.3).astype(np.float32),
-            "robot_obs": rng.normal(size=(batch, 3)), "prev_action": rng.normal(size=(batch, 2)),
+def _observation(policy, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    n, m, k = policy.cfg.map_size, policy.cfg.action_dim, len(policy.norm.robot_obs_mean)
+    return {"local_map": (rng.random((batch, n, n)) < 0.3).astype(np.float32),
+            "robot_obs": rng.normal(size=(batch, k)), "prev_action": rng.normal(size=(batch, m)),
             "rel_goal": rng.normal(size=(batch, 2)) * 5}
 
 
 def measure(policy, batch: int, repeats: int) -> float:
     """Median seconds per ``predict_action`` call at ``batch``."""
     rng = np.random.default_rng(0)
-    obs = _observation(batch, rng)
+    obs = _observation(policy, batch, rng)
     for _ in range(5):
         policy.predict_action(obs, rng=rng)
     times = []
@@ -57,6 +64,7 @@ def measure(policy, batch: int, repeats: int) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robot", default="car", choices=["car", "ant"])
     p.add_argument("--checkpoint", default=None)
     p.add_argument("--repeats", type=int, default=200)
     p.add_argument("--backends", nargs="+", default=["torch", "torchscript", "onnxruntime"])
@@ -69,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for backend in args.backends:
         try:
-            policy, source = _policy(args.checkpoint, backend)
+            policy, source = _policy(args.checkpoint, backend, args.robot)
         except ImportError as e:
             print(f"{backend}: skipped ({e})")
             continue

@@ -7,9 +7,11 @@ otherwise the tree's random target), for a 64-step edge built closed-loop ``exec
 at a time with a fresh local map per chunk. Every state of the edge is checked for collision, so
 returned paths are collision-free and dynamically feasible whatever the policy proposes.
 
-Tunables left at 0 take the robot's default (:data:`ROBOT_DEFAULTS`): the car executes 16 actions
-per policy call, the ant 2 (its chunks are 16 actions long, as in the paper); edges are 64 steps
-for both. The results record the resolved values.
+Tunables left at 0 (None for ``keep_valid_prefix``) take the robot's default
+(:data:`ROBOT_DEFAULTS`): the car executes 16 actions per policy call on 64-step edges and drops
+colliding edges; the ant executes 4 of its 16-action chunks on 32-step edges and keeps the valid
+prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the tree grows:
+docs/planners.md). The results record the resolved values.
 
 Loading the policy (about 1 s, once per planner object) happens before the budget's clock starts,
 as a deployed planner loads its network once; ``PlanResult.extra["policy_load_s"]`` records it.
@@ -34,14 +36,19 @@ from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
 #: What a tunable left at 0 means, per robot.
-ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16},
-                  "ant": {"edge_steps": 64, "execute_steps": 2}}
+ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False},
+                  "ant": {"edge_steps": 32, "execute_steps": 4, "keep_valid_prefix": True}}
+
+
+def _unset(value) -> bool:
+    return value is None or (value == 0 and not isinstance(value, bool))
 
 
 def resolve_robot_defaults(cfg, defaults: dict[str, dict], robot: str):
-    """``cfg`` with every field that is 0 and has a default for ``robot`` replaced by it."""
+    """``cfg`` with every field left unset (None, or 0 for a number) that has a default for
+    ``robot`` replaced by it."""
     own = defaults.get(robot, {})
-    return dataclasses.replace(cfg, **{k: v for k, v in own.items() if getattr(cfg, k) == 0})
+    return dataclasses.replace(cfg, **{k: v for k, v in own.items() if _unset(getattr(cfg, k))})
 
 
 @dataclass
@@ -50,11 +57,13 @@ class DiTreeConfig(BackboneConfig):
 
     diffusion_goal_bias: float = param(0.85, "probability that an edge's policy target is the true "
                                              "goal rather than the tree's random target (paper: 0.85)")
-    edge_steps: int = param(0, "env steps per edge; 0: the robot's default, 64 (paper: 64, "
-                               "1.28 s for the car, 3.2 s for the ant)")
+    keep_valid_prefix: bool | None = param(None, "on a collision keep the edge up to the last valid "
+                                                 "state; None: the robot's default (car no, ant yes)")
+    edge_steps: int = param(0, "env steps per edge; 0: the robot's default, car 64 (the paper's, "
+                               "1.28 s), ant 32 (1.6 s; the paper: 64)")
     execute_steps: int = param(0, "actions executed per policy call before re-planning from the new "
                                   "state with a fresh local map; 0: the robot's default (car 16, "
-                                  "measured faster than the paper's 8; ant 2, the paper's)")
+                                  "measured faster than the paper's 8; ant 4, the paper: 2)")
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
     uniform_fraction: float = param(0.0, "share of expansions that use uniform random actions "
                                          "(held 8 steps) instead of the policy")

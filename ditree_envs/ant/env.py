@@ -25,7 +25,17 @@ from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
 from ..reset import resolve_problem, resolve_reset
-from .robot import ACTION_DIM, ANT, MAZE_HEIGHT, QPOS, QVEL, STATE_DIM, AntRobot, import_gymnasium_robotics
+from .robot import (
+    ACTION_DIM,
+    ANT,
+    MAZE_HEIGHT,
+    QPOS,
+    QVEL,
+    STATE_DIM,
+    AntRobot,
+    configure_model,
+    import_gymnasium_robotics,
+)
 
 _INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 TORSO_DRAW_RADIUS = 0.25  # m, the torso sphere of ant.xml
@@ -91,6 +101,7 @@ class AntMazeEnv(gym.Env):
             maze_map=maze.grid.tolist(), continuing_task=False, reset_target=False,
             include_cfrc_ext_in_observation=False)
         self._inner.position_noise_range = 0.0  # exact start and goal (not a constructor kwarg)
+        configure_model(self._inner.model)  # Markov in the 29-D state, as the planners' model
         with contextlib.suppress(OSError):  # the model is loaded; gymnasium-robotics leaves the file
             os.remove(self._inner.tmp_xml_file_path)
         inner_obs = self._inner.observation_space

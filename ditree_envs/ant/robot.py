@@ -7,9 +7,15 @@ State (29-D, the D4RL / Minari AntMaze layout): ``qpos`` (15) = torso x, y, z, q
 of 0.01 s, so one step is 0.05 s.
 
 Dynamics are MuJoCo itself, through :func:`mujoco.rollout.rollout` on a private model built from
-the same ``ant.xml`` that gymnasium-robotics' AntMaze (v5) loads. Each trajectory starts from the
-given ``qpos``/``qvel`` at time 0 with a zero solver warm-start, which is exactly what the env
-does after ``reset`` or ``set_state(29-D)``; so an action sequence replays bit for bit in the env.
+the same ``ant.xml`` that gymnasium-robotics' AntMaze (v5) loads, with one change made to every
+ant model of the project (:func:`configure_model`, the env's included): the constraint solver's
+warm start is disabled. With it, a step depends on the previous step's accelerations, which the
+29-D state does not hold, so a path planned edge by edge (each edge simulated from its start
+state) drifts from the same actions executed in one go: 1e-12 after one split, enough for a
+100 m tree path to end in a wall when re-simulated. Without it the dynamics are a function of
+the 29-D state: splitting a rollout anywhere gives the same states bit for bit (and a step is
+slightly cheaper). So an action sequence replays bit for bit in the env and in one
+``propagate`` call, however the planner built it.
 
 Walls: ``AntRobot()`` simulates the ant on the open floor, ``AntRobot(maze)`` in the maze world
 of the env, walls included as MuJoCo boxes. The two agree bit for bit until the ant touches a
@@ -116,11 +122,17 @@ def _sampler(maze: Maze) -> LocalMapSampler:
     return LocalMapSampler(maze, LOCAL_MAP_SIZE, LOCAL_MAP_SCALE)
 
 
+def configure_model(model: mujoco.MjModel) -> mujoco.MjModel:
+    """Disable the solver warm start (see the module docstring), in place; returns the model."""
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
+    return model
+
+
 class _Simulator:
     """A compiled model with its own MjData (one per thread) and the rollout call."""
 
     def __init__(self, xml: str, nthread: int):
-        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.model = configure_model(mujoco.MjModel.from_xml_string(xml))
         m = self.model
         if (m.nq, m.nv, m.nu, m.na) != (NQ, NV, ACTION_DIM, 0) or m.opt.timestep != TIMESTEP:
             raise RuntimeError(f"unexpected ant model: nq={m.nq} nv={m.nv} nu={m.nu} na={m.na} "

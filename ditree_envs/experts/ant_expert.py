@@ -44,8 +44,8 @@ torques, then clipped to [-1, 1]; the stored actions are the noisy ones actually
 to float32 (the env's action dtype) before simulation, so they replay bit for bit.
 
 Simulation: one private MuJoCo ``MjData`` per episode on the open-floor ant model of
-:class:`~ditree_envs.ant.robot.AntRobot`, stepped five MuJoCo steps per action with the solver's
-warm-start carried over, so an episode's states equal ``ANT.propagate(start, actions)`` exactly (and
+:class:`~ditree_envs.ant.robot.AntRobot`, stepped five MuJoCo steps per action (the model's solver
+warm start is off, :func:`~ditree_envs.ant.robot.configure_model`), so an episode's states equal ``ANT.propagate(start, actions)`` exactly (and
 ``AntMazeEnv.step`` after ``reset``, until a wall would be touched, which the 1.2 m disc test
 forbids). Each step the project's own test (:meth:`AntRobot.in_collision`: torso disc against the
 grid, flipped, or not finite) ends the episode, as does reaching the goal within
@@ -486,8 +486,8 @@ def plan_episode(maze: Maze, config: AntExpertConfig, seed: int, attempt: int, m
 
 
 class _Simulators:
-    """One MuJoCo data per episode on the open-floor ant; steps carry the solver warm-start, so a
-    trajectory equals one ``ANT.propagate`` call over the whole action sequence."""
+    """One MuJoCo data per episode on the open-floor ant, so a trajectory equals one
+    ``ANT.propagate`` call over the whole action sequence (or several: the model has no warm start)."""
 
     def __init__(self, starts: np.ndarray):
         self.model = _model()

@@ -70,6 +70,9 @@ def atomic_save(obj: Any, path: str | Path) -> None:
     os.close(fd)
     try:
         torch.save(obj, tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make a shipped file unreadable to others
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -3,9 +3,9 @@
 :class:`FlowSampler` implements the tree's action-sampler protocol: given K tree states and K
 targets it returns K action chunks, batched in one network call. Per state it builds what the
 policy was trained on -- the local map and the target relative to the robot (in the frame the
-robot's policy uses),
-the robot features (:mod:`planners.learning.features`) and the previous action -- and samples a
-chunk from noise drawn from the caller's numpy generator, so a seeded planner is reproducible.
+robot's policy uses), the robot features (:mod:`planners.learning.features`) and the previous
+action -- and samples a chunk from noise drawn from the caller's numpy generator, so a seeded
+planner is reproducible.
 """
 
 from __future__ import annotations

@@ -9,7 +9,8 @@ a GPU is used when present.
 
 Into ``--out`` it writes ``last.pt`` (everything needed to resume: rerunning the same command
 continues from it), ``final.pt`` (the policy checkpoint of :mod:`planners.learning.checkpoint`),
-``best.pt`` (the policy at the validation with the highest mean rollout success), ``loss.png`` and
+``best.pt`` (the policy at the validation with the highest mean rollout success, ties going to the
+smallest mean best distance to the goal), ``loss.png`` and
 ``log.jsonl`` (one line per validation). Validation is closed-loop: 16 policy rollouts per
 validation scenario (ValSmall, ValLarge, ValXL; never the test scenarios), executing the robot's
 ``execute_steps`` actions per call (car 8, ant 2), goal-conditioned, scored by success, collision
@@ -320,8 +321,9 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
             history["rollout_step"].append(step)
             history["rollouts"].append(r)
             record["rollouts"] = r
-            if r["mean_success"] > history.get("best_success", -1.0):  # keep the best policy
-                history["best_success"] = r["mean_success"]
+            score = [r["mean_success"], -r["mean_best_distance"]]  # ties: the closest approach
+            if score > history.get("best_score", [-1.0, -np.inf]):  # keep the best policy
+                history["best_score"] = score
                 history["best_step"] = step
                 save_checkpoint(policy_checkpoint(), out / "best.pt")
                 record["best"] = True
@@ -362,6 +364,21 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
     ckpt = policy_checkpoint()
     save_checkpoint(ckpt, out / "final.pt")
     return ckpt
+
+
+def ship_checkpoint(src: str | Path, dst: str | Path, max_mb: float = 5.0) -> Path:
+    """Copy a policy checkpoint into the package; above ``max_mb`` its weights are stored as
+    float16 (loading casts them back to float32; the ant's 2.75 M parameters take 5.5 MB so)."""
+    src, dst = Path(src), Path(dst)
+    if src.stat().st_size <= max_mb * 1e6:
+        shutil.copyfile(src, dst)
+        return dst
+    from .checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(src)
+    ckpt.state_dict = {k: (v.half() if v.is_floating_point() else v) for k, v in ckpt.state_dict.items()}
+    ckpt.training = {**ckpt.training, "shipped_weights": "float16"}
+    return save_checkpoint(ckpt, dst)
 
 
 def shipped_path(robot: str) -> Path:
@@ -411,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
         dst = shipped_path(args.robot)
         dst.parent.mkdir(parents=True, exist_ok=True)
         src = out / "best.pt" if (out / "best.pt").exists() else out / "final.pt"
-        shutil.copyfile(src, dst)
+        ship_checkpoint(src, dst)
         print(f"shipping {src}", file=sys.stderr)
         print(f"shipped: {dst} ({dst.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
     print(json.dumps({"final_train_loss": ckpt.training["final_train_loss"],

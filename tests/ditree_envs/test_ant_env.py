@@ -137,6 +137,26 @@ def test_planning_problem_replays_the_env_bit_for_bit():
                                   p.propagate(traj[5][None], acts[None, 5:10])[0, 1:])
 
 
+def test_a_path_built_edge_by_edge_replays_in_one_go():
+    """Without the solver warm start the dynamics are Markov in the 29-D state: splitting a rollout
+    anywhere (as a tree does, edge by edge) gives the states of one rollout bit for bit, and the
+    env executing the sequence passes through the same states."""
+    env = gym.make("AntMaze-Race-v0")
+    env.reset(seed=0)
+    p = env.unwrapped.planning_problem()
+    acts = np.random.default_rng(5).uniform(-1, 1, (60, 8))
+    whole = p.propagate(p.start[None], acts[None])[0]
+    s, pieces = p.start, [p.start[None]]
+    for a, b in ((0, 7), (7, 8), (8, 31), (31, 60)):
+        part = p.propagate(s[None], acts[None, a:b])[0]
+        pieces.append(part[1:])
+        s = part[-1]
+    np.testing.assert_array_equal(np.concatenate(pieces), whole)
+    executed = _rollout(env, acts)  # up to the env's own termination, if any
+    assert len(executed) >= 10
+    np.testing.assert_array_equal(executed, whole[1:len(executed) + 1])
+
+
 def test_open_floor_and_maze_world_agree_on_valid_prefixes():
     maze = get_scenario("XL1", robot="ant").maze(4.0)
     walls = AntRobot(maze)

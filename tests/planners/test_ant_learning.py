@@ -181,3 +181,20 @@ def test_shipped_ant_checkpoint_plans_on_an_open_map():
     assert wins >= 9
     res = make_planner("dp").plan(problem, budget_s=10.0, seed=0)
     assert not res.success or validate_solution(problem, res.actions, res.states).valid
+
+
+def test_shipping_halves_a_large_checkpoint(ant_trained, tmp_path):
+    from planners.learning.train import ship_checkpoint
+
+    _, _, out = ant_trained
+    dst = ship_checkpoint(out / "final.pt", tmp_path / "shipped.pt", max_mb=0.0)
+    shipped = load_checkpoint(dst, robot="ant")
+    assert all(v.dtype == torch.float16 for v in shipped.state_dict.values() if v.is_floating_point())
+    assert dst.stat().st_size < 0.6 * (out / "final.pt").stat().st_size
+    full = FlowPolicy.from_checkpoint(out / "final.pt", backend="torch")
+    half = FlowPolicy.from_checkpoint(shipped, backend="torch")
+    problem = validation_problems(["ValSmall"], robot="ant")["ValSmall"]
+    obs = FlowSampler(full, robot="ant").observations(problem, problem.start[None], problem.goal)
+    noise = np.random.default_rng(0).standard_normal((1, 16, 8))
+    np.testing.assert_allclose(half.predict_action(obs, noise=noise), full.predict_action(obs, noise=noise),
+                               atol=0.02)
