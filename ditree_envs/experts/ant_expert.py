@@ -45,10 +45,11 @@ to float32 (the env's action dtype) before simulation, so they replay bit for bi
 
 Simulation: one private MuJoCo ``MjData`` per episode on the open-floor ant model of
 :class:`~ditree_envs.ant.robot.AntRobot`, stepped five MuJoCo steps per action (the model's solver
-warm start is off, :func:`~ditree_envs.ant.robot.configure_model`), so an episode's states equal ``ANT.propagate(start, actions)`` exactly (and
-``AntMazeEnv.step`` after ``reset``, until a wall would be touched, which the 1.2 m disc test
-forbids). Each step the project's own test (:meth:`AntRobot.in_collision`: torso disc against the
-grid, flipped, or not finite) ends the episode, as does reaching the goal within
+warm start is off, :func:`~ditree_envs.ant.robot.configure_model`), so an episode's states
+equal ``ANT.propagate(start, actions)`` exactly (and ``AntMazeEnv.step`` after ``reset``,
+until a wall would be touched, which the 1.2 m disc test forbids). Each step the project's own
+test (:meth:`AntRobot.in_collision`: torso disc against the grid, flipped, or not finite) ends
+the episode, as does reaching the goal within
 ``success_radius`` (0.5 m by default, the paper's truncation radius for training data, tighter
 than the planner's 1.8 m, so the data shows the ant arriving, slowing down on the arrival ramp).
 """
