@@ -25,30 +25,20 @@ expansions were measured too and made it slower; both stay available as tunables
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, param
+from .base import PlanResult, param, resolve_robot_defaults
 from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
 #: What a tunable left at 0 means, per robot.
 ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False},
                   "ant": {"edge_steps": 32, "execute_steps": 4, "keep_valid_prefix": True}}
+ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
 
-
-def _unset(value) -> bool:
-    return value is None or (value == 0 and not isinstance(value, bool))
-
-
-def resolve_robot_defaults(cfg, defaults: dict[str, dict], robot: str):
-    """``cfg`` with every field left unset (None, or 0 for a number) that has a default for
-    ``robot`` replaced by it."""
-    own = defaults.get(robot, {})
-    return dataclasses.replace(cfg, **{k: v for k, v in own.items() if _unset(getattr(cfg, k))})
 
 
 @dataclass

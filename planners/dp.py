@@ -20,13 +20,13 @@ import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
-from .ditree import resolve_robot_defaults
+from .base import Deadline, PhaseTimer, PlanResult, param, params_dict, resolve_robot_defaults
 from .tree import finish_path
 
 #: What a tunable left at 0 means, per robot.
 ROBOT_DEFAULTS = {"car": {"execute_steps": 8, "max_steps": 4000},
                   "ant": {"execute_steps": 2, "max_steps": 1000}}
+ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
 
 
 @dataclass

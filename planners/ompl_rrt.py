@@ -28,7 +28,7 @@ import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, param, params_dict
+from .base import PlanResult, param, params_dict, resolve_robot_defaults
 from .tree import finish_path
 
 
@@ -36,10 +36,12 @@ from .tree import finish_path
 class OMPLRRTConfig:
     """Tunables of the OMPL RRT baseline (chosen on the validation scenarios, docs/planners.md)."""
 
-    min_steps: int = param(8, "shortest edge in env steps; OMPL drops valid prefixes shorter than "
-                              "this (short = finer, more nodes; long = faster spread)")
-    max_steps: int = param(64, "longest edge in env steps (one random control held this long at "
-                               "most); 64 steps = 1.28 s, the edge length DiTree uses")
+    min_steps: int = param(0, "shortest edge in env steps; OMPL drops valid prefixes shorter than "
+                              "this (short = finer, more nodes; long = faster spread); 0: the "
+                              "robot's default (car 8, ant 2)")
+    max_steps: int = param(0, "longest edge in env steps (one random control held this long at "
+                              "most); 0: the robot's default (car 64 = 1.28 s, the edge length "
+                              "DiTree uses; ant 20 = 1 s)")
     goal_bias: float = param(0.05, "probability that the random sample is drawn in the goal "
                                    "region instead of the whole state space")
     state_space: str = param("realvector", "'realvector': R^n with the weights below applied as "
@@ -125,6 +127,20 @@ def state_bounds(problem: PlanningProblem, angle_dims, seed: int = 0) -> tuple[n
 
 
 # --- the planner --------------------------------------------------------------------------------
+#: Edge durations [env steps] per robot for the tunables left at 0. The car's were tuned on its
+#: validation scenarios; the ant's are the setting measured on the ant by the AntMaze issue
+#: (uniform torques held 2-20 steps of 0.05 s).
+DURATION_DEFAULTS = {"car": {"min_steps": 8, "max_steps": 64}, "ant": {"min_steps": 2, "max_steps": 20}}
+DURATION_DEFAULTS["default"] = DURATION_DEFAULTS["car"]  # a robot of your own
+
+
+def check_durations(cfg, resolved: bool = False) -> None:
+    """``1 <= min_steps <= max_steps`` where both are set (0 = the robot's default)."""
+    lo, hi = cfg.min_steps, cfg.max_steps
+    if lo < 0 or hi < 0 or (resolved and lo < 1) or (lo and hi and lo > hi):
+        raise ValueError(f"need 1 <= min_steps <= max_steps (0: the robot's default), got {lo}, {hi}")
+
+
 class OMPLRRT:
     """OMPL 2.0.1's ``control.RRT`` with the project's dynamics and collision test."""
 
@@ -132,13 +148,13 @@ class OMPLRRT:
 
     def __init__(self, **params):
         self.cfg = OMPLRRTConfig(**params)
-        if not 1 <= self.cfg.min_steps <= self.cfg.max_steps:
-            raise ValueError("need 1 <= min_steps <= max_steps")
+        check_durations(self.cfg)
         if self.cfg.state_space not in ("realvector", "compound"):
             raise ValueError(f"state_space must be 'realvector' or 'compound', got {self.cfg.state_space!r}")
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        cfg = self.cfg
+        cfg = resolve_robot_defaults(self.cfg, DURATION_DEFAULTS, problem.robot.name)
+        check_durations(cfg, resolved=True)
 
         def make(oc, si):
             planner = oc.RRT(si)
@@ -162,6 +178,7 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
             anytime planners such as SST, which keep improving after their first solution).
     """
     t0 = time.perf_counter()
+    cfg = resolve_robot_defaults(cfg, DURATION_DEFAULTS, problem.robot.name)
     try:
         from ompl import base as ob
         from ompl import control as oc

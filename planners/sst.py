@@ -30,8 +30,9 @@ import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, param
+from .base import PlanResult, param, resolve_robot_defaults
 from .nn import NearestNeighbors
+from .ompl_rrt import DURATION_DEFAULTS, check_durations
 from .samplers import UniformSampler
 from .tree import BackboneConfig, RRTBackbone, Tree
 
@@ -40,13 +41,17 @@ from .tree import BackboneConfig, RRTBackbone, Tree
 class SSTConfig(BackboneConfig):
     """Backbone tunables plus SST's radii, durations and stopping rule."""
 
-    selection_radius: float = param(0.2, "δ_BN [metric units, m for the planar metric]: the "
-                                          "best-cost node within this radius of the target is "
-                                          "expanded (0 = plain nearest, i.e. RRT)")
-    pruning_radius: float = param(0.1, "δ_s: one witness (and one active node) per ball of this "
-                                       "radius; larger = sparser tree")
-    min_steps: int = param(8, "shortest Monte-Carlo edge in env steps")
-    max_steps: int = param(64, "longest Monte-Carlo edge in env steps")
+    selection_radius: float | None = param(None, "δ_BN [metric units, m for the planar metric]: "
+                                                 "the best-cost node within this radius of the "
+                                                 "target is expanded (0 = plain nearest, i.e. "
+                                                 "RRT); None: the robot's default (car 0.2, ant 0.8)")
+    pruning_radius: float | None = param(None, "δ_s: one witness (and one active node) per ball of "
+                                               "this radius; larger = sparser tree; None: the "
+                                               "robot's default (car 0.1, ant 0.4)")
+    min_steps: int = param(0, "shortest Monte-Carlo edge in env steps; 0: the robot's default "
+                              "(car 8, ant 2)")
+    max_steps: int = param(0, "longest Monte-Carlo edge in env steps; 0: the robot's default "
+                              "(car 64, ant 20)")
     anytime: bool = param(False, "keep improving the first solution until the budget ends "
                                  "(False: stop at the first solution)")
     implementation: str = param("auto", "'auto': OMPL's control.SST when the installed OMPL can "
@@ -142,6 +147,13 @@ def ompl_sst_available() -> bool:
     return True
 
 
+#: Per-robot values of the tunables left unset: the car's tuned on its validation scenarios, the
+#: ant's the car's radii scaled by its 4 m cells (radii) and the ant's edge durations.
+ROBOT_DEFAULTS = {"car": {**DURATION_DEFAULTS["car"], "selection_radius": 0.2, "pruning_radius": 0.1},
+                  "ant": {**DURATION_DEFAULTS["ant"], "selection_radius": 0.8, "pruning_radius": 0.4}}
+ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
+
+
 class SST:
     """Stable Sparse RRT: OMPL's where constructible, else the project's (see the module doc)."""
 
@@ -151,21 +163,24 @@ class SST:
         self.cfg = SSTConfig(**params)
         if self.cfg.implementation not in ("auto", "ditree"):
             raise ValueError(f"implementation must be 'auto' or 'ditree', got {self.cfg.implementation!r}")
-        if not 1 <= self.cfg.min_steps <= self.cfg.max_steps:
-            raise ValueError("need 1 <= min_steps <= max_steps")
+        check_durations(self.cfg)
         if self.cfg.keep_valid_prefix:
             raise ValueError("SST keeps no partial edges; keep_valid_prefix must be False")
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        if self.cfg.implementation == "auto" and ompl_sst_available():
-            return self._plan_ompl(problem, budget_s, seed)
-        return SSTBackbone(self.cfg).run(problem, budget_s, seed)
+        cfg = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, problem.robot.name)
+        check_durations(cfg, resolved=True)
+        if cfg.selection_radius is None or cfg.pruning_radius is None:
+            raise ValueError(f"no default SST radii for robot {problem.robot.name!r}; set "
+                             "selection_radius and pruning_radius")
+        if cfg.implementation == "auto" and ompl_sst_available():
+            return self._plan_ompl(problem, budget_s, seed, cfg)
+        return SSTBackbone(cfg).run(problem, budget_s, seed)
 
-    def _plan_ompl(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+    def _plan_ompl(self, problem: PlanningProblem, budget_s: float, seed: int, cfg: SSTConfig) -> PlanResult:
         """OMPL's SST with the OMPL RRT baseline's state space, propagator and goal."""
         from .ompl_rrt import OMPLRRTConfig, solve_with_ompl
 
-        cfg = self.cfg
         space_cfg = OMPLRRTConfig(min_steps=cfg.min_steps, max_steps=cfg.max_steps,
                                   goal_bias=cfg.goal_bias)
 

@@ -192,3 +192,28 @@ def test_uniform_sampler_shapes_and_hold(tiny):
     assert (a >= tiny.action_low).all() and (a <= tiny.action_high).all()
     a, n = UniformSampler(horizon=10, hold=10, min_steps=3).sample(tiny, s, s, rng)
     assert a.shape == (5, 10, 2) and ((n >= 3) & (n <= 10)).all()
+
+
+def test_settings_per_robot_and_user_values_win():
+    from planners.base import resolve_robot_defaults
+    from planners.ditree import ROBOT_DEFAULTS as DITREE
+    from planners.ditree import DiTreeConfig
+    from planners.ompl_rrt import DURATION_DEFAULTS, OMPLRRTConfig
+    from planners.sst import ROBOT_DEFAULTS as SST_DEFAULTS
+    from planners.sst import SSTConfig
+
+    ant = resolve_robot_defaults(OMPLRRTConfig(), DURATION_DEFAULTS, "ant")
+    assert (ant.min_steps, ant.max_steps) == (2, 20)
+    car = resolve_robot_defaults(OMPLRRTConfig(max_steps=32), DURATION_DEFAULTS, "car")
+    assert (car.min_steps, car.max_steps) == (8, 32)
+    own = resolve_robot_defaults(SSTConfig(selection_radius=0.0), SST_DEFAULTS, "my-robot")
+    assert own.selection_radius == 0.0 and own.pruning_radius == 0.1 and own.max_steps == 64
+    d = resolve_robot_defaults(DiTreeConfig(keep_valid_prefix=False), DITREE, "ant")
+    assert d.keep_valid_prefix is False and d.execute_steps == 4 and d.edge_steps == 32
+    with pytest.raises(ValueError, match="min_steps"):
+        make_planner("rrt", min_steps=30, max_steps=20)
+
+
+def test_results_record_the_resolved_settings(tiny):
+    res = make_planner("rrt").plan(tiny, 1.0, 0)
+    assert (res.params["min_steps"], res.params["max_steps"]) == (8, 64)
