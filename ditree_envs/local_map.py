@@ -3,9 +3,9 @@
 Sample (i, j) of an N x N crop sits at robot-frame point (forward = xs[j], left = xs[i]) with
 ``xs`` evenly spaced from ``-L/2 + scale/2`` to ``L/2 - scale/2`` and ``L = N * scale``; the row
 index follows the robot's left axis and the column index its forward axis. The crop is rotated
-by the heading for the car and world-aligned for the ant. Points are mapped to the cell that
-contains them (no interpolation); points outside the map read the nearest border cell, which is
-a wall on every valid map. Values are 0 (free) and 1 (wall).
+by the heading for the car; the ant's is world-aligned, or turned with its yaw for its policy.
+Points are mapped to the cell that contains them (no interpolation); points outside the map read
+the nearest border cell, which is a wall on every valid map. Values are 0 (free) and 1 (wall).
 """
 
 from __future__ import annotations
@@ -13,6 +13,14 @@ from __future__ import annotations
 import numpy as np
 
 from .maze import Maze
+
+
+def to_heading_frame(vec: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """World-frame planar vectors ``vec[..., 2]`` in the frame of ``heading[...]`` [rad]:
+    ``(forward, left)``, i.e. rotated by ``-heading``."""
+    v = np.asarray(vec, dtype=np.float64)
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
 
 
 class LocalMapSampler:

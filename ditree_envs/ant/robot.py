@@ -41,7 +41,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from ..collision import DiscChecker
-from ..local_map import LocalMapSampler
+from ..local_map import LocalMapSampler, to_heading_frame
 from ..maze import Maze
 from ..problem import check_batch
 
@@ -295,11 +295,7 @@ class AntRobot:
         ``yaw_frame`` in the torso's yaw frame ``(forward, left)``."""
         s = np.asarray(states, dtype=np.float64)
         d = np.asarray(goal, dtype=np.float64) - s[..., :2]
-        if not yaw_frame:
-            return d
-        h = self.heading(s)
-        c, sn = np.cos(h), np.sin(h)
-        return np.stack([c * d[..., 0] + sn * d[..., 1], -sn * d[..., 0] + c * d[..., 1]], axis=-1)
+        return to_heading_frame(d, self.heading(s)) if yaw_frame else d
 
     # --- states ---------------------------------------------------------------------------
     def start_state(self, xy, heading_deg: float = 0.0) -> np.ndarray:

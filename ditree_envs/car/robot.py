@@ -9,7 +9,7 @@ import numpy as np
 from numba import njit
 
 from ..collision import DiscChecker, disc_hit
-from ..local_map import LocalMapSampler
+from ..local_map import LocalMapSampler, to_heading_frame
 from ..maze import Maze
 from . import dynamics
 
@@ -110,9 +110,7 @@ class CarRobot:
     def relative_goal(self, states: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """The goal in the car's frame (forward, left), ``[..., 2]``."""
         s = np.asarray(states, dtype=np.float64)
-        d = np.asarray(goal, dtype=np.float64) - s[..., :2]
-        c, si = np.cos(s[..., 2]), np.sin(s[..., 2])
-        return np.stack([c * d[..., 0] + si * d[..., 1], -si * d[..., 0] + c * d[..., 1]], axis=-1)
+        return to_heading_frame(np.asarray(goal, dtype=np.float64) - s[..., :2], s[..., 2])
 
 
 CAR = CarRobot()

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from ditree_envs.local_map import to_heading_frame
+
 
 def _car_obs(states: np.ndarray) -> np.ndarray:
     return np.asarray(states, dtype=np.float64)[..., 3:6]
@@ -52,13 +54,10 @@ def _ant_obs(states: np.ndarray) -> np.ndarray:
     s = np.asarray(states, dtype=np.float64)
     r = quaternion_rot6d(s[..., 3:7])  # columns x = r[0:3], y = r[3:6] of R
     yaw = np.arctan2(r[..., 1], r[..., 0])
-    c, sn = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-    # Rz(-yaw) applied to each column: (c x + s y, -s x + c y, z)
-    cols = [np.stack([c[..., 0] * r[..., k] + sn[..., 0] * r[..., k + 1],
-                      -sn[..., 0] * r[..., k] + c[..., 0] * r[..., k + 1], r[..., k + 2]], axis=-1)
+    # Rz(-yaw) R, column by column, and the linear velocity in the yaw frame
+    cols = [np.concatenate([to_heading_frame(r[..., k:k + 2], yaw), r[..., k + 2:k + 3]], axis=-1)
             for k in (0, 3)]
-    v = s[..., 15:17]
-    v_yaw = np.concatenate([c * v[..., :1] + sn * v[..., 1:2], -sn * v[..., :1] + c * v[..., 1:2]], axis=-1)
+    v_yaw = to_heading_frame(s[..., 15:17], yaw)
     return np.concatenate([s[..., 2:3], cols[0], cols[1], s[..., 7:15], v_yaw, s[..., 17:29]], axis=-1)
 
 
@@ -99,11 +98,15 @@ class RobotFeatures:
     def mirrorable(self) -> bool:
         return self.lateral_action >= 0 or self.lateral_obs >= 0
 
+    def cond_width(self, action_dim: int, n_goal_scales: int) -> int:
+        """Length of the network's robot feature vector for this robot's observation, an action
+        of ``action_dim`` and a goal with ``n_goal_scales`` distance features (+ 2 direction)."""
+        return self.obs_dim + action_dim + 2 + n_goal_scales
+
     @property
     def cond_dim(self) -> int:
-        """Length of the network's robot feature vector: observation, previous action, goal."""
-        action_dim = self.model.get("action_dim", 2)
-        return self.obs_dim + action_dim + 2 + len(self.goal_scales)
+        """:meth:`cond_width` of this robot's default network and goal scales."""
+        return self.cond_width(self.model.get("action_dim", 2), len(self.goal_scales))
 
     def robot_obs(self, states: np.ndarray) -> np.ndarray:
         """``states[..., state_dim] -> [..., obs_dim]`` (float64, physical units)."""
