@@ -26,20 +26,15 @@ from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
 SEED0 = 1000
 
 
-ENV_PREFIX = {"car": "CarMaze", "ant": "AntMaze"}
-
-
 def _trial(args: tuple[str, dict, str, int, float, str]) -> dict:
     planner_name, params, scenario, seed, budget, robot = args
-    import gymnasium as gym
     import numpy as np
 
-    import ditree_envs  # noqa: F401  (registers the envs)
+    from benchmarks.runner import make_problem
+    from ditree_envs.scenarios import get_scenario
     from planners import make_planner
 
-    env = gym.make(f"{ENV_PREFIX[robot]}-{scenario}-v0")
-    env.reset(seed=0)
-    problem = env.unwrapped.planning_problem()
+    problem = make_problem(robot, get_scenario(scenario, robot=robot), seed=0)
     planner = make_planner(planner_name, **params)
     t0, c0 = time.perf_counter(), time.process_time()
     res = planner.plan(problem, budget, seed)
@@ -66,7 +61,7 @@ def _parse_value(text: str):
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("planner")
-    ap.add_argument("--robot", choices=sorted(ENV_PREFIX), default="car")
+    ap.add_argument("--robot", choices=["car", "ant"], default="car")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a planner tunable (repeatable)")
     ap.add_argument("--scenarios", nargs="+", default=VALIDATION_ORDER)

@@ -142,7 +142,7 @@ def _check_features(path, robot: str, cfg: ModelConfig, normalization: Any) -> N
     if features is None or not isinstance(normalization, dict):
         return
     scales = normalization.get("goal_scales", GOAL_SCALES)
-    want = features.obs_dim + cfg.action_dim + 2 + len(scales)
+    want = features.cond_width(cfg.action_dim, len(scales))
     if cfg.cond_dim != want:
         raise CheckpointError(f"{path}: the network takes {cfg.cond_dim} robot features but this ditree "
                               f"builds {want} for the {robot} (another feature version?); retrain with "

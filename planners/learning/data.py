@@ -45,17 +45,24 @@ class Episode:
     actions: np.ndarray
 
 
+def _check_state_dim(state: np.ndarray, dataset_id: str, features: RobotFeatures) -> None:
+    if state.shape[-1] != features.state_dim:
+        raise ValueError(f"dataset {dataset_id!r} holds {state.shape[-1]}-D states, but the "
+                         f"{features.robot} has {features.state_dim}: is it another robot's dataset?")
+
+
 def _episode_arrays(obs: dict, dataset_id: str, features: RobotFeatures,
                     maze=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(state, relative goal, local_map)`` of one episode in either layout (module docstring)."""
     if "local_map" not in obs:
         raise KeyError(f"dataset {dataset_id!r}: observations lack 'local_map' (have {list(obs)})")
     if "state" in obs and "goal" in obs:
-        return np.asarray(obs["state"]), np.asarray(obs["goal"]), np.asarray(obs["local_map"])
+        state = np.asarray(obs["state"])
+        _check_state_dim(state, dataset_id, features)
+        return state, np.asarray(obs["goal"]), np.asarray(obs["local_map"])
     if all(k in obs for k in ("observation", "achieved_goal", "desired_goal")):
         state = np.concatenate([np.asarray(obs["achieved_goal"]), np.asarray(obs["observation"])], axis=-1)
-        if state.shape[-1] != features.state_dim:
-            return state, np.zeros((len(state), 2)), np.asarray(obs["local_map"])  # rejected by the caller
+        _check_state_dim(state, dataset_id, features)
         body = features.robot_object()
         goal = np.asarray(obs["desired_goal"])
         if features.yaw_frame:
@@ -85,9 +92,6 @@ def load_minari_episodes(dataset_id: str, robot: str = "car") -> list[Episode]:
     episodes = []
     for ep in ds.iterate_episodes():
         state, goal, local_map = _episode_arrays(ep.observations, dataset_id, features, maze)
-        if state.shape[-1] != features.state_dim:
-            raise ValueError(f"dataset {dataset_id!r} holds {state.shape[-1]}-D states, but the "
-                             f"{robot} has {features.state_dim}: is it another robot's dataset?")
         if len(ep.actions) == 0:
             continue
         if ep.rewards is not None and len(ep.rewards) and float(ep.rewards[-1]) < 0:

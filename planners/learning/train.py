@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .checkpoint import Checkpoint, atomic_save, read_payload, save_checkpoint
+from .checkpoint import Checkpoint, atomic_save, load_checkpoint, read_payload, save_checkpoint
 from .data import ChunkDataset, load_minari_episodes, split_episodes
 from .features import robot_features
 from .model import FlowNet, ModelConfig, parameter_count
@@ -373,8 +373,6 @@ def ship_checkpoint(src: str | Path, dst: str | Path, max_mb: float = 5.0) -> Pa
     if src.stat().st_size <= max_mb * 1e6:
         shutil.copyfile(src, dst)
         return dst
-    from .checkpoint import load_checkpoint
-
     ckpt = load_checkpoint(src)
     ckpt.state_dict = {k: (v.half() if v.is_floating_point() else v) for k, v in ckpt.state_dict.items()}
     ckpt.training = {**ckpt.training, "shipped_weights": "float16"}
