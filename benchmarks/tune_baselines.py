@@ -21,20 +21,21 @@ import statistics
 import sys
 import time
 
-from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
+from ditree_envs.scenarios import (TEST_ORDER, VALIDATION_ORDER, Scenario, get_scenario,
+                                   read_scenario_file, scenario_split)
 
 SEED0 = 1000
+OMPL_PLANNERS = {"rrt", "sst"}  # may run on OMPL
 
 
-def _trial(args: tuple[str, dict, str, int, float, str]) -> dict:
+def _trial(args: tuple[str, dict, Scenario, int, float, str]) -> dict:
     planner_name, params, scenario, seed, budget, robot = args
     import numpy as np
 
     from benchmarks.runner import make_problem
-    from ditree_envs.scenarios import get_scenario
     from planners import make_planner
 
-    problem = make_problem(robot, get_scenario(scenario, robot=robot), seed=0)
+    problem = make_problem(robot, scenario, seed=0)
     planner = make_planner(planner_name, **params)
     t0, c0 = time.perf_counter(), time.process_time()
     res = planner.plan(problem, budget, seed)
@@ -45,10 +46,16 @@ def _trial(args: tuple[str, dict, str, int, float, str]) -> dict:
         sim = problem.propagate(problem.start[None], res.actions[None])[0]
         ok = bool(np.allclose(sim, res.states, atol=1e-9) and problem.is_valid(sim).all()
                   and problem.goal_reached(sim[-1:])[0])
-    return {"scenario": scenario, "seed": seed, "success": ok, "tts": res.time_to_solution_s,
+    return {"scenario": scenario.name, "seed": seed, "success": ok, "tts": res.time_to_solution_s,
             "wall": wall, "cpu": cpu, "length": length,
             "steps": res.extra.get("propagation_steps"), "tree": res.tree_size, "iterations": res.iterations,
             "impl": res.implementation, "split": {k: round(v, 3) for k, v in res.time_split.items()}}
+
+
+def _quantile(values: list[float], q: float) -> float:
+    """The ``q`` quantile by the nearest-rank rule (inf-safe, unlike interpolation)."""
+    v = sorted(values)
+    return v[min(len(v) - 1, max(0, int(-(-q * len(v) // 1)) - 1))]
 
 
 def _parse_value(text: str):
@@ -65,22 +72,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a planner tunable (repeatable)")
     ap.add_argument("--scenarios", nargs="+", default=VALIDATION_ORDER)
+    ap.add_argument("--scenario-file", help="tune on this scenario table instead (e.g. "
+                    "benchmarks/tuning_scenarios_car.csv: harder queries on the validation mazes); "
+                    "its maps must not be test maps")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--budget", type=float, default=30.0)
     ap.add_argument("--json", help="append one JSON line per trial to this file")
     a = ap.parse_args(argv)
-    bad = [s for s in a.scenarios if s in TEST_ORDER]
-    if bad:
-        ap.error(f"{bad} are test scenarios; tune on the validation scenarios only")
+    if a.scenario_file:
+        chosen = read_scenario_file(a.scenario_file, split="tuning")
+        test_maps = {sc.map_name for sc in scenario_split("test", robot=a.robot)}
+        bad = [sc.name for sc in chosen if sc.map_name in test_maps]
+        if bad:
+            ap.error(f"{bad} in {a.scenario_file} are on test maps; tune on the validation mazes only")
+    else:
+        bad = [s for s in a.scenarios if s in TEST_ORDER]
+        if bad:
+            ap.error(f"{bad} are test scenarios; tune on the validation scenarios only")
+        chosen = [get_scenario(s, robot=a.robot) for s in a.scenarios]
     params = {}
     for kv in a.set:
         k, _, v = kv.partition("=")
         params[k] = _parse_value(v)
     jobs = [(a.planner, params, sc, SEED0 + k, a.budget, a.robot)
-            for sc in a.scenarios for k in range(a.seeds)]
+            for sc in chosen for k in range(a.seeds)]
     ctx = mp.get_context("spawn")
     rows = []
-    with ctx.Pool(1, maxtasksperchild=1) as pool:
+    # OMPL's RNG is process-global and its objects unpicklable: a fresh process per OMPL trial
+    fresh = 1 if a.planner in OMPL_PLANNERS else None
+    with ctx.Pool(1, maxtasksperchild=fresh) as pool:
         for r in pool.imap(_trial, jobs):
             rows.append(r)
             if a.json:
@@ -88,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
                     fh.write(json.dumps({"planner": a.planner, "params": params, **r}) + "\n")
     print(f"{a.planner} {params} budget {a.budget:g}s  impl: {rows[0]['impl']}")
     all_t, all_c = [], []
-    for sc in a.scenarios:
+    for sc in [c.name for c in chosen]:
         rs = [r for r in rows if r["scenario"] == sc]
         ok = [r for r in rs if r["success"]]
         ts = [r["tts"] for r in ok]
@@ -103,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
               f"mean t {mean_t:6.2f}s  median length {med_l:6.1f} m  median tree {med_n:.0f}")
     print(f"  {'all':9s} median t (failures = inf) {statistics.median(all_t):.2f}s, "
           f"cpu {statistics.median(all_c):.2f}s; success {sum(r['success'] for r in rows)}/{len(rows)}")
+    by = ", ".join(f"{sum(t <= b for t in all_t) / len(all_t):.0%} by {b:g} s"
+                   for b in (1, 2, 5, 10) if b < a.budget)
+    print(f"  {'all':9s} {by}; 90th percentile t {_quantile(all_t, 0.9):.2f}s")
     sys.stdout.flush()
     return 0
 

@@ -31,17 +31,20 @@ def params_dict(cfg: Any) -> dict[str, Any]:
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
 
 
-def _unset(value: Any) -> bool:
-    """None, or the integer 0 (a count of steps); a float 0.0 or False is a value."""
-    return value is None or (type(value) is int and value == 0)
-
-
 def resolve_robot_defaults(cfg: Any, defaults: dict[str, dict[str, Any]], robot: str) -> Any:
-    """``cfg`` with every field left unset (None, or 0 for an integer) that has a default for
-    ``robot`` in ``defaults`` (else under ``"default"``, for robots without their own) replaced by
-    it: one planner, settings per robot (a tunable a user sets is never overridden)."""
+    """``cfg`` with every field still at its declared default (None, or 0 for a count of steps)
+    that has a default for ``robot`` in ``defaults`` (else under ``"default"``, for robots without
+    their own) replaced by it: one planner, settings per robot. A value a user sets that differs
+    from the declared default is never overridden, so a per-robot field declares a default that
+    means "unset" (None, or 0 where 0 is not a usable value)."""
     own = defaults.get(robot, defaults.get("default", {}))
-    return dataclasses.replace(cfg, **{k: v for k, v in own.items() if _unset(getattr(cfg, k))})
+    declared = {f.name: f.default for f in dataclasses.fields(cfg)}
+    return dataclasses.replace(cfg, **{k: v for k, v in own.items()
+                                       if _same(getattr(cfg, k), declared[k])})
+
+
+def _same(value: Any, default: Any) -> bool:
+    return value is default or (type(value) is type(default) and value == default)
 
 
 def params_doc(cls: type) -> list[tuple[str, Any, str]]:

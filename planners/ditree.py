@@ -7,9 +7,9 @@ otherwise the tree's random target), for a 64-step edge built closed-loop ``exec
 at a time with a fresh local map per chunk. Every state of the edge is checked for collision, so
 returned paths are collision-free and dynamically feasible whatever the policy proposes.
 
-Tunables left at 0 (None for ``keep_valid_prefix``) take the robot's default
-(:data:`ROBOT_DEFAULTS`): the car executes 16 actions per policy call on 64-step edges and drops
-colliding edges; the ant executes 4 of its 16-action chunks on 32-step edges and keeps the valid
+Tunables left at 0 (None for ``keep_valid_prefix`` and ``max_failures``) take the robot's
+default (:data:`ROBOT_DEFAULTS`): the car executes 16 actions per policy call on 64-step edges,
+drops colliding edges and retires a node after 2 of them; the ant executes 4 of its 16-action chunks on 32-step edges and keeps the valid
 prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the tree grows:
 docs/planners.md). The results record the resolved values.
 
@@ -20,7 +20,10 @@ Beyond the paper's code (measured on the validation scenarios, docs/planners.md)
 expansions share one batched policy call (``batch_size`` 8), and 16 actions are executed per policy
 call instead of 8 (half the network calls; median time to solution on the validation scenarios
 0.28 s against 0.54 s). Keeping the valid prefix of a colliding edge and mixing in uniform random
-expansions were measured too and made it slower; both stay available as tunables.
+expansions were measured too and made it slower; both stay available as tunables. On the car a
+node is retired from selection after 2 dropped expansions (``max_failures``): the nearest-node
+rule keeps choosing frontier nodes that face a wall, and retiring them cut the slowest tuning runs
+by more than half (docs/planners.md).
 """
 
 from __future__ import annotations
@@ -35,8 +38,10 @@ from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
 #: What a tunable left at 0 means, per robot.
-ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False},
-                  "ant": {"edge_steps": 32, "execute_steps": 4, "keep_valid_prefix": True}}
+ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False,
+                          "max_failures": 2},
+                  "ant": {"edge_steps": 32, "execute_steps": 4, "keep_valid_prefix": True,
+                          "max_failures": 0}}
 ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
 
 
@@ -49,6 +54,9 @@ class DiTreeConfig(BackboneConfig):
                                              "goal rather than the tree's random target (paper: 0.85)")
     keep_valid_prefix: bool | None = param(None, "on a collision keep the edge up to the last valid "
                                                  "state; None: the robot's default (car no, ant yes)")
+    max_failures: int | None = param(None, "retire a node from selection after this many dropped "
+                                           "expansions (0 = never); None: the robot's default "
+                                           "(car 2, ant never)")
     edge_steps: int = param(0, "env steps per edge; 0: the robot's default, car 64 (the paper's, "
                                "1.28 s), ant 32 (1.6 s; the paper: 64)")
     execute_steps: int = param(0, "actions executed per policy call before re-planning from the new "

@@ -271,7 +271,16 @@ def _installed_version() -> str:
 
 
 class _Layout:
-    """How a robot state maps onto an OMPL state: read/write as lists of floats."""
+    """How a robot state maps onto an OMPL state: read/write as lists of floats.
+
+    An OMPL state holds two views of the robot state. The *metric* view is what OMPL's distance
+    sees: the coordinates scaled by their weights (``realvector``), or R^2 x SO2 x R^k with
+    weighted parts (``compound``), angles wrapped. The *exact* view is the state itself, in a
+    subspace of weight 0 (invisible to the distance); :meth:`read` returns it. Reading the metric
+    view back would not do: ``(x * 0.3) / 0.3`` differs from ``x`` in the last bit for about one
+    value in ten, and on a chaotic system (the ant's contacts) those differences, made at every
+    propagation step, grow until the path OMPL found no longer re-simulates.
+    """
 
     def __init__(self, ob, cfg: OMPLRRTConfig, n: int, angle_dims, lo, hi):
         angles = tuple(d for d in angle_dims if d >= 2)
@@ -286,63 +295,50 @@ class _Layout:
                     vals[d] = (a + pi) % two_pi - pi
             return vals
 
+        def real_vector(dims, scale=None):
+            rv = ob.RealVectorStateSpace(len(dims))
+            b = ob.RealVectorBounds(len(dims))
+            for j, i in enumerate(dims):
+                k = scale[i] if scale else 1.0
+                b.setLow(j, float(lo[i]) * k)
+                b.setHigh(j, float(hi[i]) * k)
+            rv.setBounds(b)
+            return rv
+
+        space = ob.CompoundStateSpace()
         if cfg.state_space == "realvector":
-            space = ob.RealVectorStateSpace(n)
-            b = ob.RealVectorBounds(n)
-            for i in range(n):
-                b.setLow(i, float(lo[i]) * w[i])
-                b.setHigh(i, float(hi[i]) * w[i])
-            space.setBounds(b)
-            inv = [1.0 / x for x in w]
+            space.addSubspace(real_vector(range(n), w), 1.0)
             rng_n = range(n)
 
-            def read(st):
-                v = st[0:n]
-                return [v[i] * inv[i] for i in rng_n]
-
-            def write(st, vals):
-                vals = wrap(list(vals))
-                st[0:n] = [vals[i] * w[i] for i in rng_n]
+            def write_metric(st, vals):
+                st[0][0:n] = [vals[i] * w[i] for i in rng_n]
+            exact = 1
         else:
             rest = [i for i in range(2, n) if i not in angles]
-            space = ob.CompoundStateSpace()
-            pos = ob.RealVectorStateSpace(2)
-            pb = ob.RealVectorBounds(2)
-            for i in range(2):
-                pb.setLow(i, float(lo[i]))
-                pb.setHigh(i, float(hi[i]))
-            pos.setBounds(pb)
-            space.addSubspace(pos, 1.0)
+            space.addSubspace(real_vector(range(2)), 1.0)
             for _ in angles:
                 space.addSubspace(ob.SO2StateSpace(), cfg.heading_weight)
             if rest:
-                rv = ob.RealVectorStateSpace(len(rest))
-                rb = ob.RealVectorBounds(len(rest))
-                for j, i in enumerate(rest):
-                    rb.setLow(j, float(lo[i]))
-                    rb.setHigh(j, float(hi[i]))
-                rv.setBounds(rb)
-                space.addSubspace(rv, cfg.other_weight)
+                space.addSubspace(real_vector(rest), cfg.other_weight)
             na, nr = len(angles), len(rest)
 
-            def read(st):
-                v = [0.0] * n
-                v[0], v[1] = st[0][0:2]
-                for j, d in enumerate(angles):
-                    v[d] = st[1 + j].value
-                if nr:
-                    r = st[1 + na][0:nr]
-                    for j, i in enumerate(rest):
-                        v[i] = r[j]
-                return v
-
-            def write(st, vals):
-                vals = wrap(list(vals))
+            def write_metric(st, vals):
                 st[0][0:2] = vals[0:2]
                 for j, d in enumerate(angles):
                     st[1 + j].value = vals[d]
                 if nr:
                     st[1 + na][0:nr] = [vals[i] for i in rest]
+            exact = 1 + na + (1 if nr else 0)
+        space.addSubspace(real_vector(range(n)), 0.0)   # the exact state, not in the distance
+
+        def read(st):
+            return st[exact][0:n]
+
+        def write(st, vals):
+            vals = [float(v) for v in vals]
+            st[exact][0:n] = vals
+            write_metric(st, wrap(list(vals)))
+
         self.space, self.read, self.write, self.weights = space, read, write, w
 
 

@@ -12,7 +12,9 @@ One iteration of :class:`RRTBackbone` expands ``batch_size`` nodes at once:
 5. check every state of every edge with ``problem.is_valid`` and ``problem.goal_reached``: an edge
    that reaches the goal before any invalid state is cut at its first goal state and ends the
    search; an edge with an invalid state is dropped, or cut before it when
-   ``keep_valid_prefix`` is set; a valid edge adds its end state as a new node.
+   ``keep_valid_prefix`` is set; a valid edge adds its end state as a new node. A node whose
+   expansions were dropped ``max_failures`` times is retired from selection
+   (:meth:`RRTBackbone.record_failure`).
 
 The budget is a :class:`~planners.base.Deadline`, checked before each phase of an iteration (the
 sampler also gets it, for samplers that take long). Time is split by phase with a
@@ -55,6 +57,7 @@ class Tree:
         self.parent = np.full(cap, -1, dtype=np.intp)
         self.cost = np.zeros(cap)
         self.children = np.zeros(cap, dtype=np.intp)
+        self.failures = np.zeros(cap, dtype=np.intp)  # expansions from the node that were dropped
         self.alive = np.zeros(cap, dtype=bool)
         self.edge_actions: list[np.ndarray | None] = []
         self.edge_states: list[np.ndarray | None] = []
@@ -98,13 +101,13 @@ class Tree:
 
     def _grow(self) -> None:
         cap = 2 * len(self.states)
-        for name in ("states", "parent", "cost", "children", "alive"):
+        for name in ("states", "parent", "cost", "children", "failures", "alive"):
             old = getattr(self, name)
             new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
             new[:len(old)] = old
             if name == "parent":
                 new[len(old):] = -1
-            elif name in ("children", "alive", "cost"):
+            elif name in ("children", "failures", "alive", "cost"):
                 new[len(old):] = 0
             setattr(self, name, new)
 
@@ -189,6 +192,8 @@ class BackboneConfig:
                                        "position [m]; 0 = planar (x, y) as in the paper")
     store_edge_states: bool = param(False, "keep every edge's states in the tree (for samplers "
                                            "that read a node's history; costs memory)")
+    max_failures: int = param(0, "retire a node from selection once this many expansions from it "
+                                 "were dropped (edges into a wall); 0 = never. The root stays")
 
 
 def finish_path(problem: PlanningProblem, actions: np.ndarray, elapsed: float, common: dict) -> PlanResult:
@@ -248,6 +253,7 @@ class RRTBackbone:
         """Start a new search: the nearest-neighbour index over the tree's nodes."""
         self.problem = problem
         self.tree = tree
+        self.retired = 0
         self.nn = NearestNeighbors(self.features(tree.states[:1]).shape[1])
         self.nn.add(self.features(tree.states[:1]))
 
@@ -273,6 +279,22 @@ class RRTBackbone:
     def stop_on_goal(self) -> bool:
         """Whether the first goal hit ends the search (RRT: yes)."""
         return True
+
+    def record_failure(self, node: int) -> None:
+        """Count a dropped expansion of ``node``; past ``max_failures`` the node is retired: it
+        stays in the tree (its subtree and paths through it are kept) but is never selected again.
+
+        This is the remedy for the nodes a nearest-neighbour rule keeps choosing although nothing
+        grows from them: a frontier node against a wall owns a large Voronoi region, and a car
+        facing the wall at speed cannot turn away within an edge, so its expansions fail again and
+        again. The root is never retired.
+        """
+        tree = self.tree
+        tree.failures[node] += 1
+        limit = self.cfg.max_failures or 0
+        if limit > 0 and node > 0 and tree.failures[node] >= limit and self.nn.alive(node):
+            self.nn.remove(node)
+            self.retired += 1
 
     # --- the search -----------------------------------------------------------------------
     def sample_targets(self, rng: np.random.Generator, k: int) -> np.ndarray:
@@ -332,6 +354,7 @@ class RRTBackbone:
                 elif cfg.keep_valid_prefix and fb >= cfg.min_prefix_steps:
                     L = fb
                 else:
+                    self.record_failure(int(nodes[k]))
                     continue
                 with timer("nearest_neighbour"):
                     i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(),
@@ -350,7 +373,9 @@ class RRTBackbone:
             iterations=iterations, tree_size=len(tree), time_split=dict(timer.totals),
             params=params_dict(cfg), implementation=self.implementation,
             tree=tree.planar_edges(problem.robot.position),
-            extra={"nodes_added": tree.count, "nn_rebuilds": self.nn.rebuilds})
+            extra={"nodes_added": tree.count, "nn_rebuilds": self.nn.rebuilds,
+                   "expansions_dropped": int(tree.failures[:tree.count].sum()),
+                   "nodes_retired": self.retired})
         if best_actions is None:
             return PlanResult.failure(problem, **common)
         common["extra"]["solution_cost"] = best_cost

@@ -217,3 +217,70 @@ def test_settings_per_robot_and_user_values_win():
 def test_results_record_the_resolved_settings(tiny):
     res = make_planner("rrt").plan(tiny, 1.0, 0)
     assert (res.params["min_steps"], res.params["max_steps"]) == (8, 64)
+
+
+def test_nodes_with_repeated_dropped_expansions_are_retired(tiny):
+    """``max_failures``: a node is retired from selection after that many dropped expansions; it
+    stays in the tree, and the root is never retired."""
+    backbone = RRTBackbone(UniformSampler(64, hold=8), BackboneConfig(max_failures=2))
+    from planners.tree import Tree
+    tree = Tree(tiny.start, tiny.action_dim)
+    backbone.reset(tiny, tree)
+    child = backbone.insert(0, np.zeros((1, 2)), tiny.start[None] + 0.1, 0.1, False)
+    for node in (0, child):
+        backbone.record_failure(node)
+        assert backbone.nn.alive(node)
+    for _ in range(3):
+        backbone.record_failure(0)
+        backbone.record_failure(child)
+    assert backbone.nn.alive(0) and not backbone.nn.alive(child)
+    assert tree.alive[child] and tree.failures[child] == 4 and backbone.retired == 1
+    assert (backbone.select(backbone.features(tree.states[child:child + 1])) == 0).all()
+
+    # in a search: long uniform edges in a 3 x 3 room often hit a wall
+    for limit in (0, 2):
+        res = RRTBackbone(UniformSampler(64, hold=8), BackboneConfig(max_failures=limit)).run(tiny, 1.0, 3)
+        assert res.extra["expansions_dropped"] > 0
+        assert (res.extra["nodes_retired"] > 0) == (limit > 0)
+        if res.success:
+            check_result(tiny, res, 1.0)
+
+
+def test_a_user_value_equal_to_zero_is_not_a_robot_default():
+    """A per-robot field is unset only at its declared default: DiTree's ``max_failures`` is None
+    (the robot's default, car 2), so a user's 0 ("never retire") stands."""
+    from planners.base import resolve_robot_defaults
+    from planners.ditree import ROBOT_DEFAULTS, DiTreeConfig
+
+    assert resolve_robot_defaults(DiTreeConfig(), ROBOT_DEFAULTS, "car").max_failures == 2
+    assert resolve_robot_defaults(DiTreeConfig(max_failures=0), ROBOT_DEFAULTS, "car").max_failures == 0
+    assert resolve_robot_defaults(DiTreeConfig(), ROBOT_DEFAULTS, "ant").max_failures == 0
+
+
+@pytest.mark.parametrize("state_space", ["realvector", "compound"])
+def test_ompl_state_layout_reads_back_exactly(state_space):
+    """The OMPL state keeps the robot state bit for bit (a scaled copy read back is off by an ulp
+    for about one value in ten, enough to break the re-simulation of an ant path), and the metric
+    is the weighted one."""
+    from ompl import base as ob
+
+    from planners.ompl_rrt import OMPLRRTConfig, _Layout
+
+    n = 29
+    rng = np.random.default_rng(0)
+    lo, hi = -10 * np.ones(n), 10 * np.ones(n)
+    layout = _Layout(ob, OMPLRRTConfig(state_space=state_space), n, (2,), lo, hi)
+    a, b = layout.space.allocState(), layout.space.allocState()
+    for _ in range(200):
+        x, y = rng.normal(size=n) * 3, rng.normal(size=n) * 3
+        x[2] = 4.0  # an angle outside [-pi, pi): wrapped for the metric, kept as is when read
+        layout.write(a, x.tolist())
+        layout.write(b, y.tolist())
+        assert layout.read(a) == x.tolist()
+    if state_space == "realvector":
+        def wrapped(v):
+            v = v.copy()
+            v[2] = (v[2] + np.pi) % (2 * np.pi) - np.pi
+            return v
+        d = np.linalg.norm(np.asarray(layout.weights) * (wrapped(x) - wrapped(y)))
+        assert layout.space.distance(a, b) == pytest.approx(d, rel=1e-9)
