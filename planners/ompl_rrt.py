@@ -47,10 +47,11 @@ class OMPLRRTConfig:
     state_space: str = param("realvector", "'realvector': R^n with the weights below applied as "
                                            "scales; 'compound': R^2 x SO2 x R^k with weighted "
                                            "sum-of-parts distance (wraps the heading)")
-    heading_weight: float = param(0.3, "metric weight of the heading [per rad] relative to the "
-                                       "position [per m]")
-    other_weight: float = param(0.3, "metric weight of the remaining state coordinates (speed, "
-                                     "throttle, steering for the car)")
+    heading_weight: float = param(0.25, "metric weight of the heading [per rad] relative to the "
+                                        "position [per m] (a power of two keeps OMPL's states "
+                                        "exact and fast; others cost an exact copy, 3x slower)")
+    other_weight: float = param(0.25, "metric weight of the remaining state coordinates (speed, "
+                                      "throttle, steering for the car); a power of two, as above")
     intermediate_states: bool = param(False, "add every propagation step as a tree node (goal "
                                              "tested at every step, 64x larger tree)")
 
@@ -270,16 +271,25 @@ def _installed_version() -> str:
         return "unknown"
 
 
+def _power_of_two(x: float) -> bool:
+    """Whether multiplying by ``x`` is exact (and so is dividing by it)."""
+    return x > 0 and math.frexp(x)[0] == 0.5
+
+
 class _Layout:
     """How a robot state maps onto an OMPL state: read/write as lists of floats.
 
-    An OMPL state holds two views of the robot state. The *metric* view is what OMPL's distance
-    sees: the coordinates scaled by their weights (``realvector``), or R^2 x SO2 x R^k with
-    weighted parts (``compound``), angles wrapped. The *exact* view is the state itself, in a
-    subspace of weight 0 (invisible to the distance); :meth:`read` returns it. Reading the metric
-    view back would not do: ``(x * 0.3) / 0.3`` differs from ``x`` in the last bit for about one
-    value in ten, and on a chaotic system (the ant's contacts) those differences, made at every
-    propagation step, grow until the path OMPL found no longer re-simulates.
+    OMPL's distance sees the *metric view* of a state: the coordinates scaled by their weights
+    (``realvector``), or R^2 x SO2 x R^k with weighted parts (``compound``), angles wrapped.
+    :meth:`read` must give back the robot state bit for bit: ``(x * 0.3) / 0.3`` differs from
+    ``x`` in the last bit for about one value in ten, and on a chaotic system (the ant's contacts)
+    such differences, made at every propagation step, grow until the path OMPL found no longer
+    re-simulates. So the metric view is read back only where scaling is exact (``realvector``
+    with weights that are powers of two, the defaults); otherwise the state carries an exact copy
+    in a subspace of weight 0, invisible to the distance, which costs about 3x in propagation
+    speed. One inexactness stays in the fast view: an angle outside [-pi, pi) (the car integrates
+    its heading unwrapped) is wrapped, which moves it by the rounding of a 2 pi shift; the car's
+    smooth dynamics do not notice (its re-simulated paths all validate).
     """
 
     def __init__(self, ob, cfg: OMPLRRTConfig, n: int, angle_dims, lo, hi):
@@ -295,20 +305,36 @@ class _Layout:
                     vals[d] = (a + pi) % two_pi - pi
             return vals
 
-        def real_vector(dims, scale=None):
+        def real_vector(dims, scale=None, wide=()):
             rv = ob.RealVectorStateSpace(len(dims))
             b = ob.RealVectorBounds(len(dims))
             for j, i in enumerate(dims):
                 k = scale[i] if scale else 1.0
-                b.setLow(j, float(lo[i]) * k)
-                b.setHigh(j, float(hi[i]) * k)
+                b.setLow(j, -1e9 if i in wide else float(lo[i]) * k)
+                b.setHigh(j, 1e9 if i in wide else float(hi[i]) * k)
             rv.setBounds(b)
             return rv
 
+        rng_n = range(n)
+        self.exact_copy = cfg.state_space != "realvector" or not all(map(_power_of_two, w))
+        if not self.exact_copy:
+            # one R^n, scaled by powers of two: exact both ways (angles: see above)
+            space = real_vector(rng_n, w)
+            inv = [1.0 / x for x in w]
+
+            def read(st):
+                v = st[0:n]
+                return [v[i] * inv[i] for i in rng_n]
+
+            def write(st, vals):
+                vals = wrap(list(vals))
+                st[0:n] = [vals[i] * w[i] for i in rng_n]
+            self.space, self.read, self.write, self.weights = space, read, write, w
+            return
+
         space = ob.CompoundStateSpace()
         if cfg.state_space == "realvector":
-            space.addSubspace(real_vector(range(n), w), 1.0)
-            rng_n = range(n)
+            space.addSubspace(real_vector(rng_n, w), 1.0)
 
             def write_metric(st, vals):
                 st[0][0:n] = [vals[i] * w[i] for i in rng_n]
@@ -329,7 +355,8 @@ class _Layout:
                 if nr:
                     st[1 + na][0:nr] = [vals[i] for i in rest]
             exact = 1 + na + (1 if nr else 0)
-        space.addSubspace(real_vector(range(n)), 0.0)   # the exact state, not in the distance
+        # the exact state, not in the distance; angles unbounded (they are not wrapped here)
+        space.addSubspace(real_vector(rng_n, wide=angles), 0.0)
 
         def read(st):
             return st[exact][0:n]

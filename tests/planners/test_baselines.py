@@ -257,8 +257,9 @@ def test_a_user_value_equal_to_zero_is_not_a_robot_default():
     assert resolve_robot_defaults(DiTreeConfig(), ROBOT_DEFAULTS, "ant").max_failures == 0
 
 
-@pytest.mark.parametrize("state_space", ["realvector", "compound"])
-def test_ompl_state_layout_reads_back_exactly(state_space):
+@pytest.mark.parametrize("state_space,weight", [("realvector", 0.25), ("realvector", 0.3),
+                                                ("compound", 0.3)])
+def test_ompl_state_layout_reads_back_exactly(state_space, weight):
     """The OMPL state keeps the robot state bit for bit (a scaled copy read back is off by an ulp
     for about one value in ten, enough to break the re-simulation of an ant path), and the metric
     is the weighted one."""
@@ -269,18 +270,15 @@ def test_ompl_state_layout_reads_back_exactly(state_space):
     n = 29
     rng = np.random.default_rng(0)
     lo, hi = -10 * np.ones(n), 10 * np.ones(n)
-    layout = _Layout(ob, OMPLRRTConfig(state_space=state_space), n, (2,), lo, hi)
+    cfg = OMPLRRTConfig(state_space=state_space, heading_weight=weight, other_weight=weight)
+    layout = _Layout(ob, cfg, n, (), lo, hi)
+    assert layout.exact_copy == (state_space == "compound" or weight == 0.3)
     a, b = layout.space.allocState(), layout.space.allocState()
     for _ in range(200):
         x, y = rng.normal(size=n) * 3, rng.normal(size=n) * 3
-        x[2] = 4.0  # an angle outside [-pi, pi): wrapped for the metric, kept as is when read
         layout.write(a, x.tolist())
         layout.write(b, y.tolist())
         assert layout.read(a) == x.tolist()
     if state_space == "realvector":
-        def wrapped(v):
-            v = v.copy()
-            v[2] = (v[2] + np.pi) % (2 * np.pi) - np.pi
-            return v
-        d = np.linalg.norm(np.asarray(layout.weights) * (wrapped(x) - wrapped(y)))
+        d = np.linalg.norm(np.asarray(layout.weights) * (x - y))
         assert layout.space.distance(a, b) == pytest.approx(d, rel=1e-9)
