@@ -1,14 +1,17 @@
 """Tune a baseline planner's settings on the validation scenarios (never on the test scenarios).
 
-Runs one planner configuration on ValSmall, ValLarge and ValXL for a few seeds, one trial per
-fresh worker process (OMPL objects are not picklable and OMPL's RNG is process-global), with a
-single worker so that the machine's other core stays free, and prints success, time to solution
-and path length per scenario. Seeds start at 1000, far from the benchmark's test seeds.
+Runs one planner configuration on ValSmall, ValLarge and ValXL (or on the scenarios of
+``--scenario-file``, which must not use a test map) for a few seeds, with a single worker so that
+the machine's other core stays free -- a fresh worker process per trial for the OMPL planners
+(OMPL objects are not picklable and OMPL's RNG is process-global) -- and prints success, time to
+solution and path length per scenario, and the share solved by 1, 2, 5 and 10 s. Seeds start at
+1000, far from the benchmark's test seeds.
 
 Example::
 
     python -m benchmarks.tune_baselines rrt --set max_steps=64 --set goal_bias=0.1 --seeds 5
     python -m benchmarks.tune_baselines ditree --robot ant --set execute_steps=4 --budget 60
+    python -m benchmarks.tune_baselines ditree --scenario-file benchmarks/tuning_scenarios_car.csv
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import statistics
 import sys
 import time
 
+from ditree_envs.maze import MapError
 from ditree_envs.scenarios import (TEST_ORDER, VALIDATION_ORDER, Scenario, get_scenario,
                                    read_scenario_file, scenario_split)
 
@@ -80,7 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="append one JSON line per trial to this file")
     a = ap.parse_args(argv)
     if a.scenario_file:
-        chosen = read_scenario_file(a.scenario_file, split="tuning")
+        try:
+            chosen = read_scenario_file(a.scenario_file, split="tuning")
+        except MapError as exc:
+            ap.error(str(exc))
         test_maps = {sc.map_name for sc in scenario_split("test", robot=a.robot)}
         bad = [sc.name for sc in chosen if sc.map_name in test_maps]
         if bad:

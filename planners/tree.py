@@ -244,6 +244,8 @@ class RRTBackbone:
             raise ValueError(f"batch_size must be >= 1, got {cfg.batch_size}")
         if not 0.0 <= cfg.goal_bias <= 1.0:
             raise ValueError(f"goal_bias must be in [0, 1], got {cfg.goal_bias}")
+        if (cfg.max_failures or 0) < 0:
+            raise ValueError(f"max_failures must be >= 0 (0 = never retire a node), got {cfg.max_failures}")
         self.sampler = sampler
         self.cfg = cfg
         self.implementation = implementation

@@ -282,3 +282,8 @@ def test_ompl_state_layout_reads_back_exactly(state_space, weight):
     if state_space == "realvector":
         d = np.linalg.norm(np.asarray(layout.weights) * (x - y))
         assert layout.space.distance(a, b) == pytest.approx(d, rel=1e-9)
+
+
+def test_max_failures_must_not_be_negative(tiny):
+    with pytest.raises(ValueError, match="max_failures"):
+        make_planner("ditree", max_failures=-1).plan(tiny, 0.5, 0)
