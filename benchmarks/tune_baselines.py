@@ -25,8 +25,14 @@ import sys
 import time
 
 from ditree_envs.maze import MapError
-from ditree_envs.scenarios import (TEST_ORDER, VALIDATION_ORDER, Scenario, get_scenario,
-                                   read_scenario_file, scenario_split)
+from ditree_envs.scenarios import (
+    TEST_ORDER,
+    VALIDATION_ORDER,
+    Scenario,
+    get_scenario,
+    read_scenario_file,
+    scenario_split,
+)
 
 SEED0 = 1000
 OMPL_PLANNERS = {"rrt", "sst"}  # may run on OMPL

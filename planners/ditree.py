@@ -9,9 +9,10 @@ returned paths are collision-free and dynamically feasible whatever the policy p
 
 Tunables left at 0 (None for ``keep_valid_prefix`` and ``max_failures``) take the robot's
 default (:data:`ROBOT_DEFAULTS`): the car executes 16 actions per policy call on 64-step edges,
-drops colliding edges and retires a node after 2 of them; the ant executes 4 of its 16-action chunks on 32-step edges and keeps the valid
-prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the tree grows:
-docs/planners.md). The results record the resolved values.
+drops colliding edges and retires a node after 2 of them; the ant executes 4 of its 16-action
+chunks on 32-step edges, keeps the valid prefix of a colliding edge (chosen on the ant's
+validation scenarios by how fast the tree grows: docs/planners.md) and never retires a node. The
+results record the resolved values.
 
 Loading the policy (about 1 s, once per planner object) happens before the budget's clock starts,
 as a deployed planner loads its network once; ``PlanResult.extra["policy_load_s"]`` records it.
