@@ -364,7 +364,7 @@ class _Layout:
         def write(st, vals):
             vals = [float(v) for v in vals]
             st[exact][0:n] = vals
-            write_metric(st, wrap(list(vals)))
+            write_metric(st, wrap(vals))  # the exact copy is already written
 
         self.space, self.read, self.write, self.weights = space, read, write, w
 
