@@ -17,6 +17,9 @@ from ditree_envs.problem import PlanningProblem
 #: One colour per planner, in the order planners first appear.
 PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
            "#bcbd22", "#17becf"]
+#: One line style and one marker per planner, so that curves stay apart without colour too.
+LINESTYLES = ["-", "--", "-.", ":", (0, (5, 1, 1, 1, 1, 1))]
+MARKERS = ["o", "s", "^", "D", "v", "P", "X", "<", ">", "h"]
 
 
 def _figure(width: float, height: float):
@@ -68,37 +71,61 @@ def trial_png(problem: PlanningProblem, path_states: np.ndarray | None, tree: np
     return _png(fig)
 
 
+def _marker_indices(k: int, slot: int, slots: int, per_curve: int = 8) -> list[int]:
+    """Indices (into ``[start, t_1..t_k, end]``) of the points that get a marker.
+
+    At most ``per_curve`` of the k solutions, staggered by the curve's ``slot`` so that markers of
+    curves that coincide do not sit on each other, plus the end point (the final success rate).
+    """
+    if k <= per_curve:
+        picks = list(range(1, k + 1))
+    else:
+        step = k / per_curve
+        offset = step * (slot % max(slots, 1)) / max(slots, 1)
+        picks = sorted({min(k, 1 + int(offset + j * step)) for j in range(per_curve)})
+    return picks + [k + 1]
+
+
 def success_curve_png(curves: Sequence[tuple[str, np.ndarray, int]], time_limit_s: float,
                       title: str, paper: dict[str, float] | None = None) -> bytes:
     """Empirical CDF of time to first solution per planner (log time axis, failures never count).
 
+    Each planner has its own colour, line style and (hollow) marker, and the lines narrow from the
+    first planner to the last, so that curves that coincide (few trials, or every trial solved)
+    stay visible. The time axis starts just below the earliest solution and ends at the budget.
+
     Args:
         curves: ``(planner, sorted solution times of the successful trials, number of trials)``.
         time_limit_s: right end of the axis (the budget).
-        paper: optional paper success rates (%) at 120 s to mark, by planner.
+        paper: optional paper success rates (%) at 120 s to mark, by planner; the caller decides
+            whether the run is comparable.
     """
-    fig = _figure(6.4, 4.2)
+    fig = _figure(7.4, 4.2)
     ax = fig.add_subplot(1, 1, 1)
-    t_min = time_limit_s / 1000.0
-    for times, _ in [(c[1], c[2]) for c in curves]:
-        if len(times):
-            t_min = min(t_min, max(float(np.min(times)), 1e-4))
+    firsts = [float(np.min(c[1])) for c in curves if len(c[1])]
+    earliest = max(min(firsts), 1e-4) if firsts else time_limit_s / 1000.0
+    t_min = min(0.8 * earliest, 0.5 * time_limit_s)
     for i, (name, times, n) in enumerate(curves):
         colour = PALETTE[i % len(PALETTE)]
         ts = np.sort(np.asarray(times, dtype=float))
         xs = np.concatenate([[t_min], ts, [time_limit_s]])
         ys = np.concatenate([[0.0], np.arange(1, len(ts) + 1) / max(n, 1), [len(ts) / max(n, 1)]]) * 100
-        ax.step(xs, ys, where="post", color=colour, linewidth=1.8, label=f"{name} ({len(ts)}/{n})")
-        if paper and name in paper and time_limit_s >= 120:
-            ax.plot([120.0], [paper[name]], marker="x", color=colour, markersize=9, mew=2)
-    if paper and time_limit_s >= 120 and any(c[0] in paper for c in curves):
+        ax.step(xs, ys, where="post", color=colour, linewidth=max(3.2 - 0.5 * i, 1.0),
+                linestyle=LINESTYLES[i % len(LINESTYLES)], marker=MARKERS[i % len(MARKERS)],
+                markersize=7, markerfacecolor="none", markeredgewidth=1.4,
+                markevery=_marker_indices(len(ts), i, len(curves)), clip_on=False, zorder=3 + 0.1 * i,
+                label=f"{name} ({len(ts)}/{n})")
+        if paper and name in paper:
+            ax.plot([120.0], [paper[name]], marker="x", color=colour, markersize=9, mew=2, clip_on=False,
+                    zorder=5)
+    if paper:
         ax.plot([], [], "kx", label="paper, 120 s")
     ax.set_xscale("log")
     ax.set_xlim(t_min, time_limit_s)
-    ax.set_ylim(0, 100)
+    ax.set_ylim(-3, 103)  # so that curves at 0 % and 100 % are not hidden under the frame
     ax.set_xlabel("planning time budget [s]")
     ax.set_ylabel("trials solved [%]")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     return _png(fig)
