@@ -8,6 +8,7 @@ A cell is ``s`` metres wide (1 m for the car, 4 m for the ant).
 from __future__ import annotations
 
 import csv
+import io
 import os
 from collections import deque
 from collections.abc import Sequence
@@ -34,11 +35,42 @@ def builtin_map_names() -> list[str]:
     return sorted(p.stem for p in _maps_dir().glob("*.csv"))
 
 
+def read_text_file(path: Path, what: str) -> str:
+    """The text of a UTF-8 CSV file; a binary file (NUL bytes, not UTF-8) is a MapError naming the
+    file and the line, and never quoting what is in it."""
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        bad, why = exc.start, "not UTF-8"
+    else:
+        bad, why = data.find(b"\0"), "a NUL byte"
+        if bad < 0:
+            return text
+    line = data.count(b"\n", 0, bad) + 1
+    raise MapError(f"{what} {path}, line {line}: not a text CSV file (byte {bad} is {why})")
+
+
+def read_csv_rows(path: Path, what: str) -> list[list[str]]:
+    """The rows of a text CSV file (see :func:`read_text_file`)."""
+    reader = csv.reader(io.StringIO(read_text_file(path, what), newline=""))
+    try:
+        return list(reader)
+    except csv.Error as exc:
+        raise MapError(f"{what} {path}, line {reader.line_num}: {exc}") from None
+
+
+def builtin_map_path(name: str) -> Path:
+    """The file of a built-in map; a name that is not one is a MapError listing them."""
+    if name not in builtin_map_names():
+        raise MapError(f"{name!r} is not a built-in map; built-in maps: {', '.join(builtin_map_names())}")
+    return _maps_dir() / f"{name}.csv"
+
+
 def _read_csv_grid(path: Path) -> list[list[str]]:
     if not path.is_file():
         raise MapError(f"map file not found: {path}")
-    with open(path, newline="") as fh:
-        rows = [row for row in csv.reader(fh)]
+    rows = read_csv_rows(path, "map file")
     rows = [[v.strip() for v in row] for row in rows if any(v.strip() for v in row)]
     if not rows:
         raise MapError(f"map file {path} is empty")
@@ -82,7 +114,8 @@ def parse_grid(source: MapLike, name: str = "<map>") -> np.ndarray:
         for j, v in enumerate(row):
             iv = _cell_value(v)
             if iv is None:
-                raise MapError(f"{name}: value {v!r} at row {i}, column {j}; only 0 (free) and 1 (wall)")
+                raise MapError(f"{name}: the value at row {i}, column {j} is not a map cell; only 0 "
+                               f"(free) and 1 (wall)")
             grid[i, j] = iv
     h, w = grid.shape
     if h < 3 or w < 3:
@@ -94,6 +127,18 @@ def parse_grid(source: MapLike, name: str = "<map>") -> np.ndarray:
             if grid[r, c] == 0:
                 raise MapError(f"{name}: open border: cell ({r}, {c}) is free; the border must be walls")
     return grid
+
+
+def _cell_index(v) -> int:
+    """A row or column index: an int, or a float with no fractional part (1.7 is an error, not 1)."""
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        raise TypeError(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    f = float(v)
+    if not f.is_integer():  # also NaN and inf
+        raise ValueError(v)
+    return int(f)
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,9 +228,9 @@ class Maze:
     def check_free_cell(self, cell, what: str) -> tuple[int, int]:
         """Validate a ``(row, col)`` for a start or goal; raise MapError naming the problem."""
         try:
-            r, c = (int(v) for v in cell)
-        except (TypeError, ValueError):
-            raise MapError(f"{what} cell must be a (row, col) pair of ints, got {cell!r}") from None
+            r, c = (_cell_index(v) for v in cell)
+        except (TypeError, ValueError, OverflowError):
+            raise MapError(f"{what} cell must be a (row, col) pair of whole numbers, got {cell!r}") from None
         h, w = self.grid.shape
         if not (0 <= r < h and 0 <= c < w):
             raise MapError(f"{what} cell ({r}, {c}) is outside the {h}x{w} map {self.name!r}")

@@ -7,12 +7,13 @@ Scenarios are stored as the paper's CSV files (``scenario_name, maze_name, start
 
 from __future__ import annotations
 
-import csv
+import math
+import os
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .maze import MapError, Maze
+from .maze import MapError, Maze, builtin_map_names, builtin_map_path, read_csv_rows
 
 TRAIN_MAP = "D4RL_large"
 
@@ -58,7 +59,8 @@ class Scenario:
 
     def maze(self, cell_size: float = 1.0) -> Maze:
         """The scenario's map at the given cell size, with start and goal checked to be free."""
-        maze = Maze.load(self.map_path or self.map_name, cell_size=cell_size, name=self.map_name)
+        source = self.map_path or builtin_map_path(self.map_name)
+        maze = Maze.load(source, cell_size=cell_size, name=self.map_name)
         maze.check_free_cell(self.start_cell, f"scenario {self.name}: start")
         maze.check_free_cell(self.goal_cell, f"scenario {self.name}: goal")
         return maze
@@ -68,6 +70,17 @@ def _scenario_dir() -> Path:
     return Path(str(resources.files("ditree_envs") / "assets" / "scenarios"))
 
 
+def check_map_name(name: str, where: str) -> str:
+    """A scenario's ``maze_name``: a plain file stem, so that it can only name ``<name>.csv`` in
+    the maps folder or a built-in map (no absolute paths, no ``..``, no path separators)."""
+    bad = (not name or name.startswith(".") or "\0" in name
+           or any(sep in name for sep in ("/", "\\", os.sep, os.altsep or "/")))
+    if bad:
+        raise MapError(f"{where}: maze_name {name!r} is not a map name (a map is named by its "
+                       f"file stem, without folders or '..': maps/<maze_name>.csv or a built-in map)")
+    return name
+
+
 def read_scenario_file(path: str | Path, split: str = "custom",
                        maps_dir: str | Path | None = None) -> list[Scenario]:
     """Read a scenario table in the paper's CSV format.
@@ -75,36 +88,60 @@ def read_scenario_file(path: str | Path, split: str = "custom",
     Args:
         path: the CSV file; ``start_deg`` is optional (the ant files have none).
         split: label stored with each scenario ("test", "validation", "custom").
-        maps_dir: folder holding ``<maze_name>.csv``; None means the built-in maps, or
-            ``maps/`` beside the file when that folder holds the map.
+        maps_dir: folder holding ``<maze_name>.csv``; None means ``maps/`` beside the file when
+            that folder holds the map, else the built-in map of that name.
+
+    Raises:
+        MapError: naming the file and line: a binary file, missing columns, a row with more or
+            fewer fields than the header, a bad number, a duplicate ``scenario_name``, or a
+            ``maze_name`` that is not a map in the maps folder nor a built-in one.
     """
     path = Path(path)
     if not path.is_file():
         raise MapError(f"scenario file not found: {path}")
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+    lines = read_csv_rows(path, "scenario file")
+    header = [h.strip() for h in lines[0]] if lines else []
     need = {"scenario_name", "maze_name", "start_row", "start_col", "goal_row", "goal_col"}
-    if not rows or not need <= set(k.strip() for k in rows[0]):
+    if not need <= set(header) or len(lines) < 2:
         raise MapError(f"{path}: a scenario table needs the columns {sorted(need)} "
-                       f"(and optionally start_deg)")
-    out = []
-    for i, row in enumerate(rows):
-        row = {k.strip(): (v or "").strip() for k, v in row.items()}
+                       f"(and optionally start_deg) and at least one row")
+    local_dir = Path(maps_dir) if maps_dir else path.parent / "maps"
+    builtin = set(builtin_map_names())
+    out: list[Scenario] = []
+    seen: dict[str, int] = {}
+    for line, fields in enumerate(lines[1:], start=2):
+        where = f"{path}, line {line}"
+        if not any(v.strip() for v in fields):
+            continue
+        if len(fields) != len(header):
+            raise MapError(f"{where}: {len(fields)} fields, but the header has {len(header)} "
+                           f"({', '.join(header)})")
+        row = dict(zip(header, (v.strip() for v in fields)))
         try:
             start = (int(row["start_row"]), int(row["start_col"]))
             goal = (int(row["goal_row"]), int(row["goal_col"]))
             deg = float(row.get("start_deg") or 0.0)
         except ValueError as exc:
-            raise MapError(f"{path}, row {i + 2}: {exc}") from None
+            raise MapError(f"{where}: {exc}") from None
+        if not math.isfinite(deg):
+            raise MapError(f"{where}: start_deg must be finite, got {deg}")
         name = PAPER_NAMES.get(row["scenario_name"], row["scenario_name"])
-        map_path = None
-        local_dir = Path(maps_dir) if maps_dir else path.parent / "maps"
-        candidate = local_dir / f"{row['maze_name']}.csv"
+        if not name:
+            raise MapError(f"{where}: empty scenario_name")
+        if name in seen:
+            raise MapError(f"{where}: duplicate scenario_name {name!r} (first on line {seen[name]}); "
+                           f"results are keyed by name, so each scenario needs its own")
+        seen[name] = line
+        map_name = check_map_name(row["maze_name"], where)
+        candidate = local_dir / f"{map_name}.csv"
         if candidate.is_file():
-            map_path = str(candidate)
-        elif maps_dir is not None:
-            raise MapError(f"{path}, row {i + 2}: map file {candidate} not found")
-        out.append(Scenario(name, row["maze_name"], start, goal, deg, split, map_path))
+            map_path: str | None = str(candidate)
+        elif maps_dir is None and map_name in builtin:
+            map_path = None
+        else:
+            raise MapError(f"{where}: map {map_name!r} is neither {candidate} nor a built-in map "
+                           f"({', '.join(sorted(builtin))})")
+        out.append(Scenario(name, map_name, start, goal, deg, split, map_path))
     return out
 
 
