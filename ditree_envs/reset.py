@@ -1,16 +1,40 @@
-"""What CarMaze and AntMaze share: the problem a constructor names, the reset option keys, and
-drawing the start and goal cells at reset."""
+"""What CarMaze and AntMaze share: the problem a constructor names, the reset option keys,
+drawing the start and goal cells at reset, and the check that ``step`` follows a ``reset``."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+from gymnasium.error import ResetNeeded
 
 from .maze import MapLike, Maze
 from .scenarios import TRAIN_MAP, get_scenario
 
 OPTION_KEYS = frozenset({"start_cell", "start_heading_deg", "goal_cell"})
+
+
+def check_heading(value: Any) -> float | None:
+    """A start heading in degrees, finite, taken modulo 360 (``math.fmod``: a heading within
+    +-360 deg is unchanged, and one of 1e300 deg keeps the state inside the observation space)."""
+    if value is None:
+        return None
+    try:
+        deg = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"start_heading_deg must be a number of degrees, got {value!r}") from None
+    if not math.isfinite(deg):
+        raise ValueError(f"start_heading_deg must be finite, got {deg}")
+    return math.fmod(deg, 360.0)
+
+
+def check_steppable(reset_called: bool, done: bool) -> None:
+    """Raise unless ``step`` may run: after a ``reset`` and before the episode has ended."""
+    if not reset_called:
+        raise ResetNeeded("step() called before reset(); call reset() first")
+    if done:
+        raise RuntimeError("step() called after the episode ended; call reset() first")
 
 
 def resolve_problem(robot: str, cell_size: float, scenario: str | None, maze_map: MapLike | None,
@@ -20,8 +44,9 @@ def resolve_problem(robot: str, cell_size: float, scenario: str | None, maze_map
 
     A built-in ``scenario`` sets the map, start, heading and goal (explicit arguments override
     its start, heading and goal); otherwise ``maze_map`` (default: the training maze) is loaded
-    with no default cells. Cells are checked to be free on the map.
+    with no default cells. Cells are checked to be free on the map, the heading to be finite.
     """
+    start_heading_deg = check_heading(start_heading_deg)
     if scenario is not None:
         if maze_map is not None:
             raise ValueError("give either scenario or maze_map, not both")
@@ -48,8 +73,9 @@ def resolve_reset(maze: Maze, defaults: dict[str, Any], options: dict[str, Any] 
     """The episode's start cell, goal cell and start heading (None = not given).
 
     ``options`` (``reset(options=...)``) override the env's ``defaults``; a cell given by neither is
-    drawn uniformly from the free cells (the goal never equals the start). Unknown keys and cells
-    outside the map or in a wall raise errors that name them.
+    drawn uniformly from the free cells (the goal never equals the start). Unknown keys, cells
+    outside the map, in a wall or not whole numbers, and a heading that is not finite raise
+    errors that name them.
     """
     options = dict(options or {})
     unknown = set(options) - OPTION_KEYS
@@ -64,4 +90,4 @@ def resolve_reset(maze: Maze, defaults: dict[str, Any], options: dict[str, Any] 
         choices = [tuple(c) for c in free if tuple(c) != tuple(start)]
         goal = choices[rng.integers(len(choices))]
     return (maze.check_free_cell(start, "start"), maze.check_free_cell(goal, "goal"),
-            cfg.get("start_heading_deg"))
+            check_heading(cfg.get("start_heading_deg")))

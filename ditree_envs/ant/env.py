@@ -24,7 +24,7 @@ from gymnasium import spaces
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
-from ..reset import resolve_problem, resolve_reset
+from ..reset import check_steppable, resolve_problem, resolve_reset
 from .robot import (
     ACTION_DIM,
     ANT,
@@ -91,8 +91,6 @@ class AntMazeEnv(gym.Env):
             raise ValueError(f"unsupported render_mode {render_mode!r}; use None, 'rgb_array' or 'top_down'")
         if int(width) <= 0 or int(height) <= 0:
             raise ValueError(f"width and height must be positive, got {width} x {height}")
-        if start_heading_deg is not None and not np.isfinite(float(start_heading_deg)):
-            raise ValueError(f"start_heading_deg must be finite, got {start_heading_deg}")
         self.maze = maze
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
@@ -122,6 +120,7 @@ class AntMazeEnv(gym.Env):
         self._start_cell = self._goal_cell = (0, 0)
         self._heading = 0.0
         self._done = False
+        self._reset_called = False
         self._drawer: TopDown | None = None
         self._drawer_scale: float | None = None
         self._renderer = None
@@ -144,8 +143,6 @@ class AntMazeEnv(gym.Env):
         super().reset(seed=seed)
         start, goal, heading = resolve_reset(self.maze, self._defaults, options, self.np_random)
         heading = float(heading or 0.0)
-        if not np.isfinite(heading):
-            raise ValueError(f"start_heading_deg must be finite, got {heading}")
         self._inner.reset(seed=seed, options={"reset_cell": np.array(start), "goal_cell": np.array(goal)})
         self._start = ANT.start_state(self.maze.cell_to_world(start), heading)
         self._goal = self.maze.cell_to_world(goal)
@@ -154,6 +151,7 @@ class AntMazeEnv(gym.Env):
         self._write_state(self._start)
         self._start_cell, self._goal_cell, self._heading = start, goal, heading
         self._done = False
+        self._reset_called = True
         if ANT.in_collision(self.maze, self._start[None])[0]:
             raise MapError(f"start cell {start} puts the ant in collision")
         return self._obs(), self._info()
@@ -164,8 +162,7 @@ class AntMazeEnv(gym.Env):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {np.shape(action)}")
         if not np.isfinite(a).all():
             raise ValueError(f"action contains NaN or inf: {a}")
-        if self._done:
-            raise RuntimeError("step() called after the episode ended; call reset() first")
+        check_steppable(self._reset_called, self._done)
         t0 = self.data.time
         self._inner.step(a)
         state = self.robot_state()

@@ -15,7 +15,7 @@ from gymnasium import spaces
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
-from ..reset import resolve_problem, resolve_reset
+from ..reset import check_steppable, resolve_problem, resolve_reset
 from . import dynamics
 from .robot import CAR, DISC_OFFSET, DISC_RADIUS
 
@@ -65,6 +65,7 @@ class CarMazeEnv(gym.Env):
         self._goal = np.zeros(2)
         self._start = np.zeros(dynamics.STATE_DIM)
         self._done = False
+        self._reset_called = False
         self._drawer: TopDown | None = None
 
     # --- Gymnasium API --------------------------------------------------------------------
@@ -78,6 +79,7 @@ class CarMazeEnv(gym.Env):
         self._goal = self.maze.cell_to_world(goal)
         self._start_cell, self._goal_cell, self._heading = start, goal, float(heading)
         self._done = False
+        self._reset_called = True
         if CAR.in_collision(self.maze, self._state[None])[0]:
             raise MapError(f"start cell {start} puts the car in collision")
         return self._obs(), self._info()
@@ -88,8 +90,7 @@ class CarMazeEnv(gym.Env):
             raise ValueError(f"action must have shape ({dynamics.ACTION_DIM},), got {np.shape(action)}")
         if not np.isfinite(a).all():
             raise ValueError(f"action contains NaN or inf: {a}")
-        if self._done:
-            raise RuntimeError("step() called after the episode ended; call reset() first")
+        check_steppable(self._reset_called, self._done)
         self._state = dynamics.propagate(self._state[None], a[None, None])[0, 1]
         collided = bool(CAR.in_collision(self.maze, self._state[None])[0])
         success = (not collided) and bool(np.hypot(*(self._state[:2] - self._goal)) < CAR.goal_tolerance)
