@@ -88,6 +88,12 @@ def _marker_indices(k: int, slot: int, slots: int, per_curve: int = 8) -> list[i
 
 def success_curve_png(curves: Sequence[tuple[str, np.ndarray, int]], time_limit_s: float,
                       title: str, paper: dict[str, float] | None = None) -> bytes:
+    """:func:`success_curve_figure` as PNG bytes."""
+    return _png(success_curve_figure(curves, time_limit_s, title, paper))
+
+
+def success_curve_figure(curves: Sequence[tuple[str, np.ndarray, int]], time_limit_s: float,
+                         title: str, paper: dict[str, float] | None = None):
     """Empirical CDF of time to first solution per planner (log time axis, failures never count).
 
     Each planner has its own colour, line style and (hollow) marker, and the lines narrow from the
@@ -128,4 +134,4 @@ def success_curve_png(curves: Sequence[tuple[str, np.ndarray, int]], time_limit_
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
-    return _png(fig)
+    return fig
