@@ -4,12 +4,19 @@ Reads ``DIR/results.csv`` and writes ``DIR/report.md``, ``DIR/report.html`` (fig
 and ``DIR/figures/*.png``. Statistics:
 
 * success rate per (scenario, planner) with a 95 % Wilson score interval;
-* mean +- sample std of the time to solution over the successful trials (as in the paper);
+* mean +- sample std of the time to solution over the successful trials (as in the paper; a
+  single value is shown without a spread);
 * success at fixed budgets (1, 5, 10, 30, 60, 120 s) read off the recorded times to solution, and
   the empirical CDF of time to first solution as a curve (timeouts count as failures);
-* median time to solution with failures as +inf, and a percentile bootstrap interval;
+* median time to solution with failures as +inf, and a percentile bootstrap interval, on two
+  clocks: planning after set-up (``time_to_solution_s``) and a cold start in a fresh process
+  (``cold_time_to_solution_s``, where the results folder has it);
 * path length, duration, clearance and control smoothness of the validated paths, and path length
   relative to a reference planner (RRT) on the scenarios both solved.
+
+The paper's published averages are set beside the table only for a run of its protocol (the 15
+test scenarios at a 120 s budget), and the HTML page shows the per-trial plots (``--plots``) as
+thumbnails.
 """
 
 from __future__ import annotations
@@ -22,12 +29,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 
 from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
 
-from .store import read_results, read_sidecar
+from .store import STATUSES, read_results, read_sidecar
 
 #: The paper's average success rate [%] over the 15 test scenarios at a 120 s budget
 #: (FACTS / issue #4). Only averages are published; per-scenario values are not.
@@ -36,6 +44,24 @@ PAPER_SUCCESS_120S: dict[str, dict[str, float]] = {
     "ant": {"ditree": 35.7, "dp": 7.3, "rrt": 0.0, "sst": 0.0},
 }
 PAPER_ORDER = ("rrt", "sst", "dp", "ditree")
+#: The paper's protocol: its 15 test scenarios, each trial at this budget [s].
+PAPER_BUDGET_S = 120.0
+#: The cold clock: a fresh process, every import and load counted (absent from older folders).
+COLD_COLUMN = "cold_time_to_solution_s"
+CLOCKS_NOTE = ("Time: planning after set-up (from the start of plan() to the first solution). "
+               "Cold time: a fresh process, every import and load counted (import, policy load, set-up "
+               "and plan).")
+#: What each ``status`` in results.csv means (the legend of the report).
+STATUS_MEANINGS = {
+    "solved": "a solution within the budget that passed re-simulation (the only success)",
+    "failed": "the planner spent its budget (or gave up) without a solution",
+    "timeout": "hard-killed: the trial was still running at budget + grace, so the harness ended it",
+    "late": "a valid solution, but found after the budget",
+    "invalid": "the planner claimed a solution that failed re-simulation (collision or goal missed)",
+    "crash": "the trial raised an error, its process died, or its set-up did not finish",
+}
+#: At most this many per-trial thumbnails per planner on the HTML page.
+MAX_THUMBNAILS = 400
 BUDGETS_S = (1.0, 5.0, 10.0, 30.0, 60.0, 120.0)
 ROBOT_TITLES = {"car": "CarMaze", "ant": "AntMaze"}
 Z95 = 1.959963984540054
@@ -85,10 +111,22 @@ def _num(v: Any) -> float:
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample std of the finite values (std nan for fewer than two: no spread to show)."""
     v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
     if v.size == 0:
         return float("nan"), float("nan")
-    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else float("nan")
+
+
+def follows_paper_protocol(rows: Sequence[dict]) -> bool:
+    """Whether trials (of one planner on one robot) ran the paper's protocol.
+
+    That is every one of the 15 test scenarios, nothing else, and every trial at the 120 s budget:
+    only then is an average over them comparable with the paper's published average.
+    """
+    scenarios = {r["scenario"] for r in rows}
+    limits = {_num(r["time_limit_s"]) for r in rows}
+    return scenarios == set(TEST_ORDER) and limits == {PAPER_BUDGET_S}
 
 
 @dataclass
@@ -118,8 +156,10 @@ class Cell:
     def times(self) -> list[float]:
         return [_num(r["time_to_solution_s"]) for r in self.solved]
 
-    def times_with_failures(self) -> list[float]:
-        return [_num(r["time_to_solution_s"]) if r["success"] else math.inf for r in self.rows]
+    def times_with_failures(self, column: str = "time_to_solution_s") -> list[float]:
+        """One time per trial on the clock ``column``: failures +inf, solved trials without it left out."""
+        out = [_num(r.get(column)) if r["success"] else math.inf for r in self.rows]
+        return [t for t in out if not math.isnan(t)]
 
     def metric(self, column: str) -> list[float]:
         return [_num(r[column]) for r in self.solved if math.isfinite(_num(r.get(column)))]
@@ -129,10 +169,17 @@ class Cell:
 
 
 # --- formatting -------------------------------------------------------------------------------
-def _fmt_t(t: float) -> str:
+def _time_digits(t: float) -> int:
+    """Decimals for a time: two significant digits below 0.1 s (0.0049, not 0.00), else 2 or 1."""
+    if 0 < abs(t) < 0.1:
+        return 1 - math.floor(math.log10(abs(t)))
+    return 2 if abs(t) < 10 else 1
+
+
+def _fmt_t(t: float, digits: int | None = None) -> str:
     if not math.isfinite(t):
         return "–" if math.isnan(t) else "∞"
-    return f"{t:.2f}" if t < 10 else f"{t:.1f}"
+    return f"{t:.{_time_digits(t) if digits is None else digits}f}"
 
 
 def _fmt_pct(p: float, digits: int = 0) -> str:
@@ -144,11 +191,22 @@ def _fmt_ci(lo: float, hi: float, digits: int = 0) -> str:
 
 
 def _fmt_mean_std(m: float, s: float, unit: str = " s", digits: int | None = None) -> str:
+    """``m ± s unit``; just ``m unit`` where there is no spread (a single value: ``s`` is nan)."""
     if not math.isfinite(m):
         return "–"
-    if digits is None:
-        return f"{_fmt_t(m)} ± {_fmt_t(s)}{unit}"
-    return f"{m:.{digits}f} ± {s:.{digits}f}{unit}"
+    digits = _time_digits(m) if digits is None else digits  # the spread to the mean's precision
+    spread = f" ± {s:.{digits}f}" if math.isfinite(s) else ""
+    return f"{m:.{digits}f}{spread}{unit}"
+
+
+def _fmt_median(times: Sequence[float]) -> str:
+    """Median (failures as +inf) with its bootstrap interval; no interval for a single trial."""
+    if not times:
+        return "–"
+    med, lo, hi = bootstrap_median(times)
+    if len(times) == 1 or math.isinf(lo):  # one trial, or too few solved for any finite bound
+        return _fmt_t(med)
+    return f"{_fmt_t(med)} [{_fmt_t(lo)}, {_fmt_t(hi)}]"
 
 
 def _fmt_count(rows: Sequence[dict], column: str) -> str:
@@ -175,15 +233,18 @@ def _html_cell(value: Any) -> str:
 class Table:
     """A table rendered to both Markdown and HTML."""
 
-    def __init__(self, headers: Sequence[str], rows: Sequence[Sequence[str]], note: str = ""):
+    def __init__(self, headers: Sequence[str], rows: Sequence[Sequence[str]], note: str = "",
+                 text_columns: int = 1):
         self.headers = list(headers)
         self.rows = [list(r) for r in rows]
         self.note = note
+        self.text_columns = text_columns  # the first columns hold words (left-aligned), the rest numbers
 
     def markdown(self) -> str:
         def line(cells):
             return "| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |"
-        out = [line(self.headers), "|" + "|".join(["---"] + [":---:"] * (len(self.headers) - 1)) + "|"]
+        align = ["---"] * self.text_columns + [":---:"] * (len(self.headers) - self.text_columns)
+        out = [line(self.headers), "|" + "|".join(align) + "|"]
         out += [line(r) for r in self.rows]
         if self.note:
             out += ["", self.note]
@@ -191,8 +252,9 @@ class Table:
 
     def html(self) -> str:
         head = "".join(f"<th>{html.escape(str(h))}</th>" for h in self.headers)
-        body = "".join("<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in r) + "</tr>"
-                       for r in self.rows)
+        body = "".join("<tr>" + "".join(
+            f"<td class='text'>{_html_cell(c)}</td>" if i < self.text_columns else f"<td>{_html_cell(c)}</td>"
+            for i, c in enumerate(r)) + "</tr>" for r in self.rows)
         note = f"<p class='note'>{html.escape(self.note)}</p>" if self.note else ""
         return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>{note}"
 
@@ -206,6 +268,8 @@ class Section:
     terminal: bool = True      # also printed to the console
     level: int = 2
     warn: bool = False
+    #: images shown as thumbnails that link to the full image: (path relative to the folder, caption)
+    gallery: list[tuple[str, str]] = field(default_factory=list)
 
 
 @dataclass
@@ -226,6 +290,8 @@ class Report:
                 out += [s.table.markdown(), ""]
             if s.figure and not terminal:
                 out += [f"![{s.title}](figures/{s.figure})", ""]
+            if s.gallery and not terminal:
+                out += [f"- [{caption}]({quote(href)})" for href, caption in s.gallery] + [""]
         return "\n".join(out).rstrip() + "\n"
 
     def html(self) -> str:
@@ -233,9 +299,13 @@ class Report:
                "color:#222}"
                "table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}"
                "th,td{border:1px solid #ccc;padding:.3em .6em;text-align:center}"
-               "th{background:#f2f2f2}td:first-child{text-align:left}"
+               "th{background:#f2f2f2}td.text{text-align:left}"
                ".warn{background:#fde8e8;border-left:4px solid #c62828;padding:.5em 1em}"
-               ".note{color:#555;font-size:.85em}img{max-width:100%}pre{white-space:pre-wrap}")
+               ".note{color:#555;font-size:.85em}img{max-width:100%}pre{white-space:pre-wrap}"
+               ".thumbs{display:flex;flex-wrap:wrap;gap:.6em;margin:.5em 0 1.5em}"
+               ".thumbs figure{margin:0;width:170px;font-size:.75em;color:#555;text-align:center}"
+               ".thumbs img{width:170px;height:130px;object-fit:contain;border:1px solid #ccc;"
+               "background:#fff}")
         parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(self.title)}</title>"
                  f"<style>{css}</style></head><body><h1>{html.escape(self.title)}</h1>"]
         for s in self.sections:
@@ -243,12 +313,22 @@ class Report:
             parts.append(f"<h{lvl}>{html.escape(s.title)}</h{lvl}>")
             if s.text:
                 cls = " class='warn'" if s.warn else ""
-                parts.append(f"<div{cls}><pre>{html.escape(s.text)}</pre></div>")
+                # listings keep their lines; a sentence reads as prose
+                body = (f"<pre>{html.escape(s.text)}</pre>" if "\n" in s.text or s.warn
+                        else f"<p>{html.escape(s.text)}</p>")
+                parts.append(f"<div{cls}>{body}</div>")
             if s.table is not None:
                 parts.append(s.table.html())
             if s.figure and s.figure in self.figures:
                 data = base64.b64encode(self.figures[s.figure]).decode()
                 parts.append(f"<img alt='{html.escape(s.title)}' src='data:image/png;base64,{data}'>")
+            if s.gallery:
+                thumbs = "".join(
+                    f"<figure><a href='{html.escape(quote(href))}'><img loading='lazy' "
+                    f"src='{html.escape(quote(href))}' alt='{html.escape(caption)}'></a>"
+                    f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+                    for href, caption in s.gallery)
+                parts.append(f"<div class='thumbs'>{thumbs}</div>")
         parts.append("</body></html>")
         return "\n".join(parts)
 
@@ -294,8 +374,9 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
             lines.append(f"  ... and {len(crashes) - 20} more")
         sections.append(Section(f"{title}: crashed trials", "\n".join(lines), warn=True))
 
-    # the paper's table
-    paper = PAPER_SUCCESS_120S.get(robot, {})
+    # the paper's table; its averages only beside planners that ran its protocol
+    published = PAPER_SUCCESS_120S.get(robot, {})
+    paper = {p: published[p] for p in planners if p in published and follows_paper_protocol(overall[p].rows)}
     body = [[s] + [_cell_text(cells[(p, s)]) for p in planners] for s in scenarios]
     avg = ["**Average**"]
     for p in planners:
@@ -306,7 +387,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
         avg.append(f"{100 * float(np.mean(per)):.1f}% {_fmt_ci(lo, hi)}"
                    + (f" · {_fmt_mean_std(m, sd)}" if c.k else ""))
     body.append(avg)
-    show_paper = any(p in paper for p in planners)
+    show_paper = bool(paper)
     if show_paper:
         body.append(["Paper (average, 120 s)"]
                     + [f"{paper[p]:.1f}%" if p in paper else "–" for p in planners])
@@ -316,27 +397,40 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
             f"(interval and time pooled over all trials).")
     if show_paper:
         note += " Paper: the published averages over its 15 test scenarios at 120 s (no per-scenario values)."
+    elif any(p in published for p in planners):
+        note += (" The paper's published averages are shown only for a run of its protocol (the 15 test "
+                 "scenarios at 120 s); this one is not.")
     sections.append(Section(f"{title}: success rate and time to solution",
                             table=Table(["Scenario"] + planners, body, note)))
 
-    # per planner summary with medians
+    # per planner summary with medians on both clocks
+    has_cold = any(math.isfinite(_num(r.get(COLD_COLUMN))) for r in rows)
     body = []
     for p in planners:
         c = overall[p]
         lo, hi = wilson_interval(c.k, c.n)
         m, sd = _mean_std(c.times())
-        med, mlo, mhi = bootstrap_median(c.times_with_failures())
+        cold = _fmt_median(c.times_with_failures(COLD_COLUMN)) if has_cold else "—"
         line = [p, c.n, c.k, f"{_fmt_pct(c.rate, 1)} {_fmt_ci(lo, hi, 1)}", _fmt_mean_std(m, sd),
-                f"{_fmt_t(med)} [{_fmt_t(mlo)}, {_fmt_t(mhi)}]", c.count("invalid"), c.count("timeout"),
-                c.count("crash"), c.count("late")]
+                _fmt_median(c.times_with_failures()), cold]
         if show_paper:
             line.append(f"{paper[p]:.1f}%" if p in paper else "–")
         body.append(line)
     sections.append(Section(f"{title}: per planner", table=Table(
         ["Planner", "Trials", "Solved", "Success (95 % CI)", "Time mean ± std", "Median time [95 % CI]",
-         "Invalid", "Timeouts", "Crashes", "Late"] + (["Paper (120 s)"] if show_paper else []), body,
-        "Median time to solution counts failures as +∞ (∞ unless more than half the trials succeed); "
-        f"its interval is a {N_BOOTSTRAP}-sample percentile bootstrap over trials.")))
+         "Median cold time [95 % CI]"] + (["Paper (120 s)"] if show_paper else []), body,
+        CLOCKS_NOTE + (" (Not recorded in this results folder, which predates the cold clock.)"
+                       if not has_cold else "")
+        + " Medians count failures as +∞ (∞ unless more than half the trials succeed); "
+        f"their interval is a {N_BOOTSTRAP}-sample percentile bootstrap over trials.")))
+
+    # what became of the trials, with the legend of the statuses
+    statuses = list(STATUSES) + sorted({r["status"] for r in rows} - set(STATUSES))
+    body = [[s_, STATUS_MEANINGS.get(s_, "–")] + [overall[p].count(s_) for p in planners]
+            for s_ in statuses]
+    sections.append(Section(f"{title}: trial outcomes", table=Table(
+        ["Status", "Meaning"] + planners, body,
+        "Trials per status. Every status but 'solved' counts as a failure.", text_columns=2)))
 
     # success against budget
     budgets = [b for b in BUDGETS_S if b <= limit + 1e-9]
@@ -351,11 +445,12 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
     from .plots import success_curve_png
     curves = [(p, np.sort(overall[p].times()), overall[p].n) for p in planners]
     figures[fig] = success_curve_png(curves, limit, f"{title}: success rate vs planning time",
-                                     paper if limit >= 120 else None)
+                                     paper or None)
     sections.append(Section(f"{title}: success rate vs time", figure=fig,
-                            text="Empirical CDF of the time to first solution over all trials of each "
-                                 "planner (log time axis; failures never reach the curve).",
-                            terminal=False))
+                            text="Empirical CDF of the time to first solution (planning time, after "
+                                 "set-up) over all trials of each planner; log time axis from just "
+                                 "before the first solution to the budget; failures never reach the "
+                                 "curve.", terminal=False))
 
     # path quality
     body = []
@@ -424,14 +519,39 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
         ["Scenario", "Planner", "Trials", "Success", "Time", "Median [95 % CI]", "Length", "Duration",
          "Min clearance", "Smoothness", "Iterations", "Tree size"], body), terminal=False))
 
-    if plots_dir is not None and plots_dir.is_dir():
-        pngs = sorted(plots_dir.rglob("*.png"))
-        if pngs:
-            listing = "\n".join(f"plots/{p.relative_to(plots_dir)}" for p in pngs[:200])
-            sections.append(Section(f"{title}: per-trial plots", terminal=False,
-                                    text=f"{len(pngs)} PNG(s) of each trial's tree and path under plots/:\n"
-                                         + listing))
+    sections += _plot_sections(title, rows, planners, scenarios, plots_dir)
     return sections
+
+
+def _plot_sections(title: str, rows: list[dict], planners: Sequence[str], scenarios: Sequence[str],
+                   plots_dir: Path | None) -> list[Section]:
+    """The per-trial PNGs (``plots/<planner>/<scenario>_NNN.png``) of these rows, as thumbnails."""
+    if plots_dir is None or not plots_dir.is_dir():
+        return []
+    by_planner: dict[str, list[tuple[str, str]]] = defaultdict(list)
+    rank = {s: i for i, s in enumerate(scenarios)}
+    for r in sorted(rows, key=lambda r: (rank[r["scenario"]], r["trial"])):
+        rel = f"{r['planner']}/{r['scenario']}_{r['trial']:03d}.png"
+        if not (plots_dir / rel).is_file():
+            continue
+        when = f" {_fmt_t(_num(r['time_to_solution_s']))} s" if r["success"] else ""
+        by_planner[r["planner"]].append((f"{plots_dir.name}/{rel}",
+                                         f"{r['scenario']} #{r['trial']}: {r['status']}{when}"))
+    if not by_planner:
+        return []
+    total = sum(map(len, by_planner.values()))
+    out = [Section(f"{title}: per-trial plots", terminal=False,
+                   text=f"{total} PNG(s) of each trial's tree and path, under {plots_dir.name}/ "
+                        f"(click a thumbnail for the full image).")]
+    for p in planners:
+        shown = by_planner.get(p, [])
+        if not shown:
+            continue
+        text = (f"The first {MAX_THUMBNAILS} of {len(shown)}; the rest are in {plots_dir.name}/{p}/."
+                if len(shown) > MAX_THUMBNAILS else "")
+        out.append(Section(f"{p} ({len(shown)})", text=text, gallery=shown[:MAX_THUMBNAILS], level=3,
+                           terminal=False))
+    return out
 
 
 def _run_info(out_dir: Path) -> Section | None:
