@@ -109,6 +109,11 @@ class PlanningProblem:
     def dt(self) -> float:
         return self.robot.dt
 
+    def path_length(self, states: np.ndarray) -> float:
+        """Sum of the planar step lengths of the robot's position along ``states[T+1, n]`` [m]."""
+        xy = self.robot.position(np.asarray(states, dtype=np.float64))
+        return float(np.linalg.norm(np.diff(xy, axis=0), axis=-1).sum()) if len(xy) > 1 else 0.0
+
     @property
     def state_dim(self) -> int:
         return self.robot.state_dim

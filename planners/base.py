@@ -9,9 +9,11 @@ one place and stored with every result. Register a planner with :func:`register_
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -47,6 +49,18 @@ def _same(value: Any, default: Any) -> bool:
     return value is default or (type(value) is type(default) and value == default)
 
 
+def check_policy_params(name: str, checkpoint: str, euler_steps: int, **fractions: float) -> None:
+    """Errors a learned-sampler planner's parameters can be told apart by at construction, before
+    any trial runs: fractions outside [0, 1], no Euler step, a checkpoint path that is not a file."""
+    for key, value in fractions.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0):
+            raise ValueError(f"{name}: {key} must be a number in [0, 1], got {value!r}")
+    if not isinstance(euler_steps, int) or euler_steps < 1:
+        raise ValueError(f"{name}: euler_steps must be an integer >= 1, got {euler_steps!r}")
+    if checkpoint and not Path(checkpoint).is_file():
+        raise ValueError(f"{name}: checkpoint {checkpoint!r} is not a file")
+
+
 def params_doc(cls: type) -> list[tuple[str, Any, str]]:
     """(name, default, note) for each tunable of a config dataclass."""
     return [(f.name, f.default, f.metadata.get("note", "")) for f in dataclasses.fields(cls)]
@@ -68,6 +82,8 @@ class PlanResult:
         implementation: which implementation ran (e.g. ``"ompl-2.0.1 oc.RRT"``).
         tree: optional ``[E, 2, 2]`` planar tree edges (parent xy, child xy) for plots.
         extra: anything else worth keeping (goal hits, restarts, ...).
+        path_length_m: planar length of the robot's path along ``states`` (nan on failure).
+        path_duration_s: ``len(actions)`` steps times the env's dt (nan on failure).
     """
 
     success: bool
@@ -81,20 +97,48 @@ class PlanResult:
     implementation: str = ""
     tree: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    path_length_m: float = float("nan")
+    path_duration_s: float = float("nan")
 
     @classmethod
     def failure(cls, problem: PlanningProblem, **kw) -> PlanResult:
         return cls(False, np.zeros((0, problem.state_dim)), np.zeros((0, problem.action_dim)), **kw)
 
+    @classmethod
+    def solved(cls, problem: PlanningProblem, states: np.ndarray, actions: np.ndarray,
+               time_to_solution_s: float, **kw) -> PlanResult:
+        """A success, with its path length and duration measured on ``problem``."""
+        states = np.asarray(states, dtype=np.float64)
+        actions = np.asarray(actions, dtype=np.float64)
+        return cls(True, states, actions, time_to_solution_s=time_to_solution_s,
+                   path_length_m=problem.path_length(states), path_duration_s=len(actions) * problem.dt,
+                   **kw)
+
 
 @runtime_checkable
 class Planner(Protocol):
-    """A motion planner: finds actions that take ``problem.start`` into the goal region."""
+    """A motion planner: finds actions that take ``problem.start`` into the goal region.
+
+    A planner with a one-off set-up that does not depend on the query (loading a policy network)
+    may also define ``prepare(problem) -> None``. It is optional: the harness calls it, where it
+    exists, before the planning clock and the kill clock start, and records its time as set-up;
+    ``plan`` must do the same set-up itself when ``prepare`` was not called.
+    """
 
     name: str
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         """Plan for at most ``budget_s`` seconds of wall time, reproducibly for a given seed."""
+
+
+def prepare_planner(planner: Any, problem: PlanningProblem) -> float:
+    """Run ``planner.prepare(problem)`` if it has one; returns the seconds it took (0 if none)."""
+    prepare = getattr(planner, "prepare", None)
+    if prepare is None:
+        return 0.0
+    t0 = time.perf_counter()
+    prepare(problem)
+    return time.perf_counter() - t0
 
 
 class Deadline:

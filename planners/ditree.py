@@ -14,8 +14,11 @@ chunks on 32-step edges, keeps the valid prefix of a colliding edge (chosen on t
 validation scenarios by how fast the tree grows: docs/planners.md) and never retires a node. The
 results record the resolved values.
 
-Loading the policy (about 1 s, once per planner object) happens before the budget's clock starts,
-as a deployed planner loads its network once; ``PlanResult.extra["policy_load_s"]`` records it.
+Loading the policy (once per planner object: about 0.1 s from the checkpoint's exported graph,
+with no torch import; a few seconds when it must fall back to torch) happens in :meth:`prepare`
+or at the first ``plan``, before the budget's clock starts, as a deployed planner loads its network
+once; ``PlanResult.extra["policy_load_s"]`` records it, and the harness counts it in the cold
+time (``cold_time_to_solution_s``).
 
 Beyond the paper's code (measured on the validation scenarios, docs/planners.md): several
 expansions share one batched policy call (``batch_size`` 8), and 16 actions are executed per policy
@@ -34,7 +37,7 @@ from dataclasses import dataclass
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, param, resolve_robot_defaults
+from .base import PlanResult, check_policy_params, param, resolve_robot_defaults
 from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
@@ -77,27 +80,41 @@ class DiTree:
     def __init__(self, **params):
         params.setdefault("batch_size", 8)
         self.cfg = DiTreeConfig(**params)
+        c = self.cfg
+        check_policy_params("ditree", c.checkpoint, c.euler_steps, diffusion_goal_bias=c.diffusion_goal_bias,
+                            uniform_fraction=c.uniform_fraction)
+        for key in ("edge_steps", "execute_steps"):
+            if getattr(c, key) < 0:
+                raise ValueError(f"ditree: {key} must be >= 0 (0: the robot's default), "
+                                 f"got {getattr(c, key)}")
         self._backbones: dict[str, RRTBackbone] = {}
+        self._load_s: dict[str, float] = {}
 
     def _backbone(self, robot: str) -> RRTBackbone:
         if robot not in self._backbones:
+            t0 = time.perf_counter()
             from .learning.sampler import FlowSampler  # torch only when DiTree is used
             c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, robot)
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
+            self._backend = sampler.policy.backend
             if c.uniform_fraction > 0:
                 uniform = UniformSampler(c.edge_steps, hold=8)
                 sampler = MixtureSampler(sampler, uniform, c.uniform_fraction)
             self._backbones[robot] = RRTBackbone(sampler, c, implementation="ditree RRT + flow policy")
+            self._load_s[robot] = time.perf_counter() - t0
         return self._backbones[robot]
 
+    def prepare(self, problem: PlanningProblem) -> None:
+        """Load the policy for this problem's robot (once per planner object)."""
+        self._backbone(problem.robot.name)
+
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        """Plan; the one-off policy load of a planner's first call happens before the budget starts
-        and is reported in ``extra["policy_load_s"]``."""
-        t0 = time.perf_counter()
+        """Plan; the one-off policy load (in :meth:`prepare`, or here on the first call) happens
+        before the budget starts and is reported in ``extra["policy_load_s"]``."""
         backbone = self._backbone(problem.robot.name)
-        load_s = time.perf_counter() - t0
         result = backbone.run(problem, budget_s, seed)
-        result.extra["policy_load_s"] = load_s
+        result.extra["policy_load_s"] = self._load_s[problem.robot.name]
+        result.extra["policy_backend"] = self._backend
         return result

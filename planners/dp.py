@@ -20,7 +20,15 @@ import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import Deadline, PhaseTimer, PlanResult, param, params_dict, resolve_robot_defaults
+from .base import (
+    Deadline,
+    PhaseTimer,
+    PlanResult,
+    check_policy_params,
+    param,
+    params_dict,
+    resolve_robot_defaults,
+)
 from .tree import finish_path
 
 #: What a tunable left at 0 means, per robot.
@@ -52,21 +60,28 @@ class DP:
         if self.cfg.parallel_rollouts < 1 or self.cfg.execute_steps < 0 or self.cfg.max_steps < 0:
             raise ValueError("parallel_rollouts must be >= 1, execute_steps and max_steps >= 0 "
                              "(0: the robot's default)")
+        check_policy_params("dp", self.cfg.checkpoint, self.cfg.euler_steps)
         self._samplers: dict[str, object] = {}
+        self._load_s: dict[str, float] = {}
 
     def _sampler(self, robot: str):
         if robot not in self._samplers:
+            t0 = time.perf_counter()
             from .learning.sampler import FlowSampler
             c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, robot)
             self._samplers[robot] = FlowSampler(checkpoint=c.checkpoint or None, robot=robot, goal_bias=1.0,
                                                 execute_steps=c.execute_steps, edge_steps=c.execute_steps,
                                                 euler_steps=c.euler_steps)
+            self._load_s[robot] = time.perf_counter() - t0
         return self._samplers[robot]
 
+    def prepare(self, problem: PlanningProblem) -> None:
+        """Load the policy for this problem's robot (once per planner object)."""
+        self._sampler(problem.robot.name)
+
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        t0 = time.perf_counter()
         sampler = self._sampler(problem.robot.name)  # one-off policy load, before the clock starts
-        load_s = time.perf_counter() - t0
+        load_s = self._load_s[problem.robot.name]
         deadline = Deadline(budget_s)
         rng = np.random.default_rng(seed)
         timer = PhaseTimer()
@@ -105,7 +120,8 @@ class DP:
                 break
         common = dict(iterations=calls, tree_size=0, time_split=dict(timer.totals), params=params_dict(c),
                       implementation="ditree DP (flow policy rollouts)",
-                      extra={"rollouts": rollouts, "policy_load_s": load_s})
+                      extra={"rollouts": rollouts, "policy_load_s": load_s,
+                             "policy_backend": sampler.policy.backend})
         if winner is None:
             return PlanResult.failure(problem, **common)
         return finish_path(problem, np.concatenate(history[winner], axis=0), deadline.elapsed(), common)

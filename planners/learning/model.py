@@ -14,50 +14,13 @@ Sized for one CPU thread: the default (widths 32/64/128, one residual block per 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
 
+from .config import ModelConfig
 
-@dataclass
-class ModelConfig:
-    """Shapes and widths of :class:`FlowNet` (stored in every checkpoint).
-
-    Attributes:
-        horizon: actions per chunk ``T`` (divisible by ``2 ** (len(widths) - 1)``).
-        action_dim: ``m``.
-        map_size: the local map is ``map_size x map_size``.
-        cond_dim: length of the robot feature vector (robot obs, previous action, goal features).
-        widths: channels per UNet level; each level after the first halves the sequence.
-        map_channels: channels of the three map-encoder convolutions.
-        embed_dim: width of the map embedding, the time embedding and the fused condition.
-        time_scale: the network sees ``time_scale * t`` for ``t`` in ``[0, 1]``.
-        groups: GroupNorm groups.
-    """
-
-    horizon: int = 64
-    action_dim: int = 2
-    map_size: int = 20
-    cond_dim: int = 9
-    widths: tuple[int, ...] = (32, 64, 128)
-    map_channels: tuple[int, int, int] = (16, 32, 32)
-    embed_dim: int = 128
-    time_scale: float = 100.0
-    groups: int = 8
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["widths"] = list(self.widths)
-        d["map_channels"] = list(self.map_channels)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> ModelConfig:
-        d = dict(d)
-        d["widths"] = tuple(d["widths"])
-        d["map_channels"] = tuple(d["map_channels"])
-        return cls(**d)
+__all__ = ["FlowNet", "ModelConfig", "parameter_count"]
 
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:

@@ -1,27 +1,17 @@
-"""The flow-matching policy: normalisation, the conditioning features, and sampling.
+"""The flow-matching policy: observations -> action chunks, from a checkpoint or a network.
 
-One function, :func:`condition_features`, turns raw observations into network inputs. Training
-(:mod:`planners.learning.train`) and planning (:class:`FlowPolicy`, hence the sampler) both call
-it with the :class:`Normalization` stored in the checkpoint, so the two cannot drift apart (the
-paper's code normalises v, D and delta at planning time only: FACTS §13.1 and §13.5).
+The inputs (normalisation and conditioning features) are built by
+:mod:`planners.learning.normalization`, shared with training. The velocity network runs on one of
+these backends:
 
-Raw observation (all in physical units, batched):
-    * ``local_map[B, N, N]``: 0 free / 1 wall, robot frame (rows = left axis, columns = forward);
-    * ``robot_obs[B, k]``: the robot's features (:mod:`planners.learning.features`; the car's
-      ``(v, D, delta)``, the ant's 29 posture and velocity values);
-    * ``prev_action[B, m]``: the last executed action (zeros at the root);
-    * ``rel_goal[B, 2]``: the target relative to the robot [m] (the car: in its frame
-      ``(forward, left)``; the ant: world-aligned, like its map).
+* ``"graph"``: the checkpoint's exported ONNX graph, opened with ONNX Runtime, with no torch
+  import at all (:mod:`planners.learning.graph`; a load of a few hundredths of a second);
+* ``"onnxruntime"``: the network exported to ONNX in memory at load time (needs torch and onnx);
+* ``"torchscript"`` / ``"torch"``: the network in torch.
 
-Network inputs:
-    * the map rescaled to -1 (free) / +1 (wall);
-    * ``(robot_obs - mean) / std`` and ``(prev_action - mean) / std`` with the dataset statistics
-      (the previous action is normalised like any other action, zeros included);
-    * goal features ``(u_1, u_2, tanh(r / s_1), tanh(r / s_2))``: the exact direction
-      ``u = g / sqrt(r^2 + 0.01)`` at every range, and the distance ``r`` squashed at the scale
-      of the local window and at maze scale (car 4 m and 16 m, ant 8 m and 32 m; stored in the
-      normalisation), so a goal 10 m away still differs from one 20 m away (a per-component
-      ``tanh`` would saturate both and blur the direction).
+``"auto"`` (the default) takes the graph when it is there and current, else falls back to torch
+(ONNX Runtime over an in-memory export where ``onnx`` is installed, else TorchScript) and says so
+once per checkpoint: that load takes seconds, mostly importing torch.
 
 Actions are modelled in normalised space ``(a - mean) / std`` and mapped back with
 ``a * std + mean`` then clipped to the robot's action bounds.
@@ -29,160 +19,53 @@ Actions are modelled in normalised space ``(a - mean) / std`` and mapped back wi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
-from .checkpoint import Checkpoint, CheckpointError, build_model, load_checkpoint
-from .model import FlowNet
+from .checkpoint import Checkpoint, CheckpointError
+from .config import ModelConfig
+from .normalization import GOAL_SCALES, Normalization, condition_features, mirror
 
-GOAL_SCALES = (4.0, 16.0)  # the car's; checkpoints made before the ant store none
-BACKENDS = ("torch", "torchscript", "onnxruntime")
-DEFAULT_BACKEND = "auto"  # ONNX Runtime where installed (fastest measured), else TorchScript
-_STD_FLOOR = 1e-3
+if TYPE_CHECKING:
+    from .model import FlowNet
 
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "GOAL_SCALES", "FlowPolicy", "Normalization",
+           "condition_features", "mirror", "resolve_backend"]
 
-@dataclass
-class Normalization:
-    """Per-dimension statistics of the training data, stored in the checkpoint.
-
-    Attributes:
-        action_mean, action_std: ``[m]`` over all actions of the dataset.
-        robot_obs_mean, robot_obs_std: ``[k]`` over the robot features of every sample.
-        action_low, action_high: ``[m]`` the robot's action bounds (outputs are clipped to them).
-        lateral_action: index of the action that mirrors (``u_delta``), or -1.
-        lateral_obs: index of the robot observation that mirrors (``delta``), or -1.
-        goal_scales: the distance scales [m] of the goal features.
-    """
-
-    action_mean: np.ndarray
-    action_std: np.ndarray
-    robot_obs_mean: np.ndarray
-    robot_obs_std: np.ndarray
-    action_low: np.ndarray
-    action_high: np.ndarray
-    lateral_action: int = 1
-    lateral_obs: int = 2
-    goal_scales: tuple[float, ...] = GOAL_SCALES
-
-    def __post_init__(self) -> None:
-        for name in ("action_mean", "action_std", "robot_obs_mean", "robot_obs_std", "action_low",
-                     "action_high"):
-            arr = np.asarray(getattr(self, name), dtype=np.float32).reshape(-1)
-            if not np.isfinite(arr).all():
-                raise ValueError(f"normalisation {name} is not finite: {arr}")
-            setattr(self, name, arr)
-        if (self.action_std <= 0).any() or (self.robot_obs_std <= 0).any():
-            raise ValueError("normalisation standard deviations must be positive")
-        self.goal_scales = tuple(float(x) for x in self.goal_scales)
-        if not self.goal_scales or min(self.goal_scales) <= 0:
-            raise ValueError(f"goal_scales must be positive, got {self.goal_scales}")
-
-    @classmethod
-    def from_data(cls, actions: np.ndarray, robot_obs: np.ndarray, action_low, action_high,
-                  lateral_action: int = 1, lateral_obs: int = 2, mirrored: bool = True,
-                  goal_scales: tuple[float, ...] = GOAL_SCALES) -> Normalization:
-        """Statistics of ``actions[N, m]`` and ``robot_obs[N, k]``.
-
-        With ``mirrored`` (the mirror augmentation is on) the mean of the lateral dimensions is
-        set to 0: the augmented data are symmetric, whatever the raw data's bias.
-        """
-        a_mean, a_std = actions.mean(0), np.maximum(actions.std(0), _STD_FLOOR)
-        o_mean, o_std = robot_obs.mean(0), np.maximum(robot_obs.std(0), _STD_FLOOR)
-        if mirrored:
-            if lateral_action >= 0:
-                a_mean[lateral_action] = 0.0
-                a_std[lateral_action] = max(np.sqrt(np.mean(actions[:, lateral_action] ** 2)), _STD_FLOOR)
-            if lateral_obs >= 0:
-                o_mean[lateral_obs] = 0.0
-                o_std[lateral_obs] = max(np.sqrt(np.mean(robot_obs[:, lateral_obs] ** 2)), _STD_FLOOR)
-        return cls(a_mean, a_std, o_mean, o_std, action_low, action_high, lateral_action, lateral_obs,
-                   goal_scales)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: (v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v)
-                for k, v in self.__dict__.items()}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Normalization:
-        return cls(**d)
-
-    def normalize_actions(self, a: np.ndarray) -> np.ndarray:
-        return ((a - self.action_mean) / self.action_std).astype(np.float32)
-
-    def unnormalize_actions(self, a: np.ndarray) -> np.ndarray:
-        return np.asarray(a, dtype=np.float64) * self.action_std + self.action_mean
-
-
-def condition_features(norm: Normalization, local_map: np.ndarray, robot_obs: np.ndarray,
-                       prev_action: np.ndarray, rel_goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Raw observations -> ``(map[B, N, N] in -1/+1, cond[B, COND_DIM])``, float32.
-
-    The single place where observations become network inputs, for training and planning alike
-    (see the module docstring for the choices).
-    """
-    m = np.asarray(local_map, dtype=np.float32) * 2.0 - 1.0
-    o = (np.asarray(robot_obs, dtype=np.float32) - norm.robot_obs_mean) / norm.robot_obs_std
-    p = (np.asarray(prev_action, dtype=np.float32) - norm.action_mean) / norm.action_std
-    g = np.asarray(rel_goal, dtype=np.float32)
-    r = np.sqrt((g * g).sum(-1, keepdims=True))
-    u = g / np.sqrt(r * r + 0.01)
-    goal = [u] + [np.tanh(r / s) for s in norm.goal_scales]
-    cond = np.concatenate([o, p] + goal, axis=-1).astype(np.float32)
-    return m, cond
-
-
-def mirror(local_map: np.ndarray, robot_obs: np.ndarray, prev_action: np.ndarray, rel_goal: np.ndarray,
-           actions: np.ndarray, norm: Normalization) -> tuple[np.ndarray, ...]:
-    """Reflect raw samples about the robot's forward axis (FACTS §7 "mirror").
-
-    Flips the map's lateral (row) axis and negates the goal's lateral component, ``delta`` and
-    every ``u_delta`` (the previous action's and the chunk's). Returns new arrays.
-
-    Raises:
-        ValueError: the robot has no mirror symmetry (``lateral_action`` and ``lateral_obs`` -1).
-    """
-    if norm.lateral_action < 0 and norm.lateral_obs < 0:
-        raise ValueError("this robot's features have no mirror symmetry; train with mirror_p = 0")
-    local_map = local_map[..., ::-1, :].copy()
-    robot_obs = robot_obs.copy()
-    prev_action = prev_action.copy()
-    rel_goal = rel_goal.copy()
-    actions = actions.copy()
-    rel_goal[..., 1] *= -1
-    if norm.lateral_obs >= 0:
-        robot_obs[..., norm.lateral_obs] *= -1
-    if norm.lateral_action >= 0:
-        prev_action[..., norm.lateral_action] *= -1
-        actions[..., norm.lateral_action] *= -1
-    return local_map, robot_obs, prev_action, rel_goal, actions
+BACKENDS = ("graph", "torch", "torchscript", "onnxruntime")
+DEFAULT_BACKEND = "auto"  # the exported graph where it is current, else see resolve_backend
+_WARNED: set[str] = set()
 
 
 class _Backend:
     """A velocity function ``(x, t, map, cond) -> v`` over numpy float32 arrays."""
 
     def __init__(self, model: FlowNet, kind: str, num_threads: int):
-        if kind not in BACKENDS:
-            raise ValueError(f"unknown backend {kind!r}; choose from {', '.join(BACKENDS)}")
+        import torch
+
+        if kind not in BACKENDS or kind == "graph":
+            raise ValueError(f"unknown torch backend {kind!r}; choose from torch, torchscript, onnxruntime")
         self.kind = kind
         model = model.eval()
-        cfg = model.cfg
-        example = (torch.zeros(1, cfg.horizon, cfg.action_dim), torch.zeros(1),
-                   torch.zeros(1, cfg.map_size, cfg.map_size), torch.zeros(1, cfg.cond_dim))
         if kind == "torch":
             self._fn = model
         elif kind == "torchscript":
+            from .graph import example_inputs
+
             with torch.inference_mode(False), torch.no_grad():
-                self._fn = torch.jit.freeze(torch.jit.trace(model, example, check_trace=False))
+                self._fn = torch.jit.freeze(torch.jit.trace(model, example_inputs(model.cfg),
+                                                            check_trace=False))
         else:
-            self._session = _onnx_session(model, example, num_threads)
+            self._session = _onnx_session(model, num_threads)
 
     def __call__(self, x: np.ndarray, t: np.ndarray, m: np.ndarray, c: np.ndarray) -> np.ndarray:
         if self.kind == "onnxruntime":
             return self._session.run(None, {"x": x, "t": t, "map": m, "cond": c})[0]
+        import torch
+
         with torch.no_grad():
             out = self._fn(torch.from_numpy(x), torch.from_numpy(t), torch.from_numpy(m),
                            torch.from_numpy(c))
@@ -190,9 +73,12 @@ class _Backend:
 
 
 def resolve_backend(backend: str) -> str:
-    """``"auto"`` -> "onnxruntime" when ``onnxruntime`` and ``onnx`` (the exporter) import, else
-    "torchscript"; any other name is returned unchanged."""
+    """The torch backend ``"auto"`` falls back to without a graph: "onnxruntime" when
+    ``onnxruntime`` and ``onnx`` (the exporter) import, else "torchscript"; any other name is
+    returned unchanged."""
     if backend != "auto":
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose from auto, {', '.join(BACKENDS)}")
         return backend
     import importlib.util
 
@@ -200,34 +86,22 @@ def resolve_backend(backend: str) -> str:
     return "onnxruntime" if have else "torchscript"
 
 
-def _onnx_session(model: FlowNet, example: tuple, num_threads: int):
+def _onnx_session(model: FlowNet, num_threads: int):
     """Export the network to ONNX in memory and open an ONNX Runtime session on it."""
-    import io
-    import warnings
+    from .graph import export_onnx, ort_session
 
     try:
-        import onnxruntime as ort
+        import onnxruntime  # noqa: F401
     except ImportError as e:
         raise ImportError("the onnxruntime backend needs `pip install onnxruntime onnx`") from e
-    buf = io.BytesIO()
-    names = ["x", "t", "map", "cond"]
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.onnx.export(model, example, buf, dynamo=False, input_names=names, output_names=["v"],
-                              dynamic_axes={k: {0: "batch"} for k in names + ["v"]}, opset_version=17)
-    except Exception as e:  # the exporter raises its own error types when `onnx` is missing
-        raise ImportError(f"ONNX export failed ({e}); the onnxruntime backend needs "
-                          "`pip install onnx`") from e
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = num_threads
-    so.inter_op_num_threads = 1
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(buf.getvalue(), so, providers=["CPUExecutionProvider"])
+    return ort_session(export_onnx(model), num_threads)
 
 
 class FlowPolicy:
     """A trained velocity network plus its normalisation: observations -> action chunks.
+
+    Build one from a network with ``FlowPolicy(model, norm, ...)`` or from a checkpoint with
+    :meth:`from_checkpoint` (which prefers the exported graph: no torch).
 
     Args:
         model: the velocity network (its weights are used as they are; pass EMA weights).
@@ -241,27 +115,71 @@ class FlowPolicy:
 
     def __init__(self, model: FlowNet, norm: Normalization, robot: str = "car", euler_steps: int = 1,
                  backend: str = DEFAULT_BACKEND, num_threads: int | None = 1):
-        if euler_steps < 1:
-            raise ValueError(f"euler_steps must be >= 1, got {euler_steps}")
+        import torch
+
         if num_threads is not None:
             torch.set_num_threads(num_threads)
-        self.model = model.eval()
-        self.cfg = model.cfg
+        kind = resolve_backend(backend)
+        if kind == "graph":
+            raise ValueError("the graph backend runs an exported checkpoint: use "
+                             "FlowPolicy.from_checkpoint(path, backend='graph')")
+        self._setup(model.cfg, norm, robot, euler_steps, kind, _Backend(model.eval(), kind, num_threads or 1))
+        self.model: FlowNet | None = model
+
+    def _setup(self, cfg: ModelConfig, norm: Normalization, robot: str, euler_steps: int, backend: str,
+               velocity) -> None:
+        if euler_steps < 1:
+            raise ValueError(f"euler_steps must be >= 1, got {euler_steps}")
+        self.cfg = cfg
         self.norm = norm
         self.robot = robot
         self.euler_steps = int(euler_steps)
-        self.backend = resolve_backend(backend)
-        self._velocity = _Backend(self.model, self.backend, num_threads or 1)
+        self.backend = backend
+        self._velocity = velocity
         self.checkpoint: Checkpoint | None = None
+        self.model = None
 
     @classmethod
     def from_checkpoint(cls, source: str | Path | Checkpoint, robot: str | None = None,
-                        **kw: Any) -> FlowPolicy:
-        """Load a checkpoint file (or use a loaded one); ``robot`` checks it was trained for that robot."""
+                        euler_steps: int = 1, backend: str = DEFAULT_BACKEND,
+                        num_threads: int | None = 1) -> FlowPolicy:
+        """Load a checkpoint file (or use a loaded one); ``robot`` checks it was trained for that robot.
+
+        With ``backend`` "auto" or "graph" and a file path, the exported graph beside the file
+        (``NAME.onnx``) is used when it is current; "auto" falls back to the weights (importing
+        torch) and warns once per file, "graph" raises :class:`CheckpointError` instead.
+        """
+        if euler_steps < 1:
+            raise ValueError(f"euler_steps must be >= 1, got {euler_steps}")
+        if backend not in ("auto", *BACKENDS):
+            raise ValueError(f"unknown backend {backend!r}; choose from auto, {', '.join(BACKENDS)}")
+        if backend in ("auto", "graph") and not isinstance(source, Checkpoint):
+            from .graph import open_graph
+
+            graph, why = open_graph(source, robot=robot, num_threads=num_threads or 1)
+            if graph is not None:
+                policy = cls.__new__(cls)
+                policy._setup(graph.checkpoint.model_config, Normalization.from_dict(
+                    graph.checkpoint.normalization), graph.checkpoint.robot, euler_steps, "graph", graph)
+                policy.checkpoint = graph.checkpoint
+                return policy
+            if backend == "graph":
+                raise CheckpointError(f"{source}: cannot use its inference graph: {why}")
+            key = str(Path(source).resolve())
+            if key not in _WARNED:
+                _WARNED.add(key)
+                warnings.warn(f"policy {source}: {why}; loading the weights with torch instead (a few "
+                              f"seconds; export the graph with `ditree-train {robot or 'car'} --ship-from "
+                              f"{source}`)", RuntimeWarning, stacklevel=2)
+        elif backend == "graph":
+            raise CheckpointError("the graph backend needs a checkpoint file path, not a loaded Checkpoint")
+        from .checkpoint import build_model, load_checkpoint
+
         ckpt = source if isinstance(source, Checkpoint) else load_checkpoint(source, robot=robot)
         if robot is not None and ckpt.robot != robot:
             raise CheckpointError(f"the checkpoint was trained for robot {ckpt.robot!r}, not {robot!r}")
-        policy = cls(build_model(ckpt), Normalization.from_dict(ckpt.normalization), ckpt.robot, **kw)
+        policy = cls(build_model(ckpt), Normalization.from_dict(ckpt.normalization), ckpt.robot,
+                     euler_steps=euler_steps, backend=backend, num_threads=num_threads)
         policy.checkpoint = ckpt
         return policy
 

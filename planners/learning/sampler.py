@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .checkpoint import CheckpointError, load_checkpoint
+from .checkpoint import CheckpointError
 from .features import robot_features
 from .policy import FlowPolicy
 
@@ -53,7 +53,9 @@ class FlowSampler:
             new state, ...; with ``edge_steps`` it is one open-loop chunk (one network call).
         edge_steps: actions per returned edge (a multiple of ``execute_steps``, at most the
             policy horizon when open-loop).
-        **policy_kw: passed to :class:`FlowPolicy` (``euler_steps``, ``backend``, ``num_threads``).
+        **policy_kw: passed to :meth:`FlowPolicy.from_checkpoint` (``euler_steps``, ``backend``,
+            ``num_threads``); the default backend runs the checkpoint's exported graph without
+            torch when it is current.
     """
 
     name = "flow"
@@ -63,7 +65,7 @@ class FlowSampler:
                  edge_steps: int = 64, **policy_kw: Any):
         if policy is None:
             path = checkpoint if checkpoint is not None else default_checkpoint(robot)
-            policy = FlowPolicy.from_checkpoint(load_checkpoint(path, robot=robot), **policy_kw)
+            policy = FlowPolicy.from_checkpoint(path, robot=robot, **policy_kw)
         elif policy.robot != robot:
             raise CheckpointError(f"the policy was trained for robot {policy.robot!r}, not {robot!r}")
         if not 0.0 <= goal_bias <= 1.0:

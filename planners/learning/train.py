@@ -40,6 +40,7 @@ import torch
 from .checkpoint import Checkpoint, atomic_save, load_checkpoint, read_payload, save_checkpoint
 from .data import ChunkDataset, load_minari_episodes, split_episodes
 from .features import robot_features
+from .graph import export_graph, graph_path
 from .model import FlowNet, ModelConfig, parameter_count
 from .policy import FlowPolicy, Normalization, condition_features
 
@@ -362,21 +363,48 @@ def fit(train_ds: ChunkDataset, val_ds: ChunkDataset | None, cfg: TrainConfig, o
         evaluate()
     save_state()
     ckpt = policy_checkpoint()
-    save_checkpoint(ckpt, out / "final.pt")
+    save_checkpoint(ckpt, out / "final.pt", graph=True)
+    if (out / "best.pt").exists():  # its graph once, at the end, not at every improvement
+        export_graph(load_checkpoint(out / "best.pt"), out / "best.pt")
     return ckpt
 
 
 def ship_checkpoint(src: str | Path, dst: str | Path, max_mb: float = 5.0) -> Path:
-    """Copy a policy checkpoint into the package; above ``max_mb`` its weights are stored as
-    float16 (loading casts them back to float32; the ant's 2.75 M parameters take 5.5 MB so)."""
+    """Copy a policy checkpoint into the package, with its exported inference graph beside it
+    (``dst`` with ``.onnx``; planning loads that without torch). Above ``max_mb`` the weights are
+    stored as float16 (loading casts them back to float32; the ant's 2.75 M parameters take 5.5 MB
+    so), in the graph too."""
     src, dst = Path(src), Path(dst)
-    if src.stat().st_size <= max_mb * 1e6:
-        shutil.copyfile(src, dst)
-        return dst
-    ckpt = load_checkpoint(src)
-    ckpt.state_dict = {k: (v.half() if v.is_floating_point() else v) for k, v in ckpt.state_dict.items()}
-    ckpt.training = {**ckpt.training, "shipped_weights": "float16"}
-    return save_checkpoint(ckpt, dst)
+    if src.resolve() == dst.resolve() or src.stat().st_size <= max_mb * 1e6:
+        if src.resolve() != dst.resolve():
+            shutil.copyfile(src, dst)
+        ckpt = load_checkpoint(dst)
+    else:
+        ckpt = load_checkpoint(src)
+        ckpt.state_dict = {k: (v.half() if v.is_floating_point() else v) for k, v in ckpt.state_dict.items()}
+        ckpt.training = {**ckpt.training, "shipped_weights": "float16"}
+        save_checkpoint(ckpt, dst)
+    export_graph(ckpt, dst)
+    return dst
+
+
+def _tracked_by_git(path: Path) -> bool:
+    import subprocess
+
+    try:
+        r = subprocess.run(["git", "ls-files", "--error-unmatch", path.name], cwd=path.parent,
+                           capture_output=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return r.returncode == 0
+
+
+def check_ship_target(dst: Path, force: bool) -> str | None:
+    """Why shipping to ``dst`` must not go ahead without ``--force`` (None: it may)."""
+    if force or not dst.exists():
+        return None
+    what = "a checkpoint tracked by git" if _tracked_by_git(dst) else "an existing checkpoint"
+    return f"{dst} is {what}; shipping would overwrite it. Pass --force to replace it"
 
 
 def shipped_path(robot: str) -> Path:
@@ -385,22 +413,45 @@ def shipped_path(robot: str) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="ditree-train", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="ditree-train", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("robot", choices=["car", "ant"], help="which robot's policy to train")
-    p.add_argument("--dataset", default=None, help="Minari dataset id (default: the robot's expert set)")
+    p.add_argument("--dataset", default=None,
+                   help="Minari dataset id (None: the robot's expert set, "
+                        + ", ".join(f"{r} {d}" for r, d in DEFAULT_DATASET.items()) + ")")
     p.add_argument("--steps", type=int, default=TrainConfig.steps, help="total optimiser steps")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<robot>_train)")
-    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
-    p.add_argument("--lr", type=float, default=TrainConfig.lr)
+    p.add_argument("--out", type=Path, default=None, help="run folder (None: runs/<robot>_train)")
+    p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size, help="samples per step")
+    p.add_argument("--lr", type=float, default=TrainConfig.lr, help="peak learning rate (AdamW)")
     p.add_argument("--validate-every", type=int, default=TrainConfig.validate_every,
                    help="steps between closed-loop validations (0: only at the end)")
-    p.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
-    p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every,
+                   help="steps between resumable saves of last.pt")
+    p.add_argument("--seed", type=int, default=TrainConfig.seed, help="seed of data order, noise and init")
     p.add_argument("--ship", action="store_true",
                    help="copy the best checkpoint (by validation success; else the final one) "
-                        "into the package (planners/checkpoints/)")
+                        "into the package (planners/checkpoints/), with its inference graph")
+    p.add_argument("--ship-from", type=Path, metavar="CKPT", default=None,
+                   help="no training: ship CKPT (with its inference graph) into the package; with the "
+                        "shipped file itself, re-export its graph only")
+    p.add_argument("--force", action="store_true", help="let --ship / --ship-from replace the "
+                   "checkpoint already shipped in the package")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    dst = shipped_path(args.robot)
+    if args.ship_from is not None:
+        src = args.ship_from
+        if not src.is_file():
+            p.exit(2, f"ditree-train: --ship-from {src}: no such file\n")
+        if src.resolve() != dst.resolve() and (why := check_ship_target(dst, args.force)):
+            p.exit(2, f"ditree-train: {why}\n")
+        load_checkpoint(src, robot=args.robot)  # a clear error before anything is written
+        ship_checkpoint(src, dst)
+        print(f"shipped: {dst} ({dst.stat().st_size / 1e6:.1f} MB) and {graph_path(dst).name} "
+              f"({graph_path(dst).stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
+        return 0
+    if args.ship and (why := check_ship_target(dst, args.force)):
+        p.exit(2, f"ditree-train: {why}\n")  # before training, not after
     torch.set_num_threads(1)
     features = robot_features(args.robot)
     dataset_id = args.dataset or DEFAULT_DATASET[args.robot]
@@ -423,7 +474,6 @@ def main(argv: list[str] | None = None) -> int:
                problems=validation_problems(robot=args.robot), progress=not args.no_progress)
     print(f"final checkpoint: {out / 'final.pt'}  loss curve: {out / 'loss.png'}", file=sys.stderr)
     if args.ship:
-        dst = shipped_path(args.robot)
         dst.parent.mkdir(parents=True, exist_ok=True)
         src = out / "best.pt" if (out / "best.pt").exists() else out / "final.pt"
         ship_checkpoint(src, dst)

@@ -79,7 +79,10 @@ def test_ditree_is_reproducible_for_a_seed():
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
-    with pytest.raises(CheckpointError, match="not found|missing|no such"):
-        make_planner("ditree", checkpoint=str(tmp_path / "nope.pt")).plan(problem, 1.0, 0)
-    with pytest.raises(CheckpointError):
-        make_planner("dp", checkpoint=str(tmp_path / "nope.pt")).plan(problem, 1.0, 0)
+    for name in ("ditree", "dp"):  # refused when built, before any trial or plan
+        with pytest.raises(ValueError, match=f"{name}: checkpoint .*nope.pt' is not a file"):
+            make_planner(name, checkpoint=str(tmp_path / "nope.pt"))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"junk")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        make_planner("ditree", checkpoint=str(junk)).plan(problem, 1.0, 0)
