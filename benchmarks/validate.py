@@ -6,11 +6,18 @@ enter the goal disc. As in the env, an episode ends at the first step inside the
 after that step are not executed (and are reported as ignored). The planner's own state path, when
 it returns one, must agree with the re-simulation to within :data:`POSITION_TOL_M`. The quality
 metrics of a valid path are computed on the re-simulated states, never on the planner's.
+
+The ant plans on the open floor, with the walls handled by the 2-D torso-disc check; a valid ant
+path is then replayed in the maze world, the walls as MuJoCo boxes (:func:`replay_ant_in_maze_world`):
+any contact between the ant and a wall makes it invalid, the replayed states must match the
+open-floor re-simulation, and a leg reaching past the torso disc is reported in the message. This
+runs in the supervisor after the trial, outside any timed region.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -20,6 +27,9 @@ from ditree_envs.problem import PlanningProblem
 POSITION_TOL_M = 1e-3
 #: Slack on the action bounds (relative to the action range) for float32 round-off.
 ACTION_BOUND_TOL = 1e-6
+#: Largest allowed gap between the ant's maze-world replay and the open-floor re-simulation, in
+#: any state component. Without a wall contact the two are the same MuJoCo steps, bit for bit.
+REPLAY_STATE_TOL = 1e-9
 
 
 @dataclass
@@ -138,6 +148,179 @@ def validate_solution(problem: PlanningProblem, actions, states=None) -> Validat
     msg = f"ok: {k} steps re-simulated, collision-free, goal reached at step {k}"
     if tail:
         msg += f" ({tail} action(s) after the goal ignored)"
+    if _is_ant(problem):
+        replay = replay_ant_in_maze_world(problem, executed, path)
+        if not replay.ok:
+            return _invalid(f"{replay.message} (the torso-disc check passed)",
+                            path[: replay.contact_step + 1], executed[: replay.contact_step], problem)
+        msg += f"; {replay.message}"
     metrics = path_metrics(problem, path, executed)
     return Validation(True, msg, path, executed, goal_distance_m=float(problem.goal_distance(path[-1])),
                       **metrics)
+
+
+# --- the ant in the maze world ------------------------------------------------------------------
+@dataclass
+class MazeWorldReplay:
+    """An ant path replayed among the maze's walls (MuJoCo boxes).
+
+    Attributes:
+        steps: env steps replayed (up to and including the first contact, if any).
+        contact_step: the env step of the first ant-wall contact (None: no contact).
+        contact: ``(ant geom, wall geom)`` names of that contact.
+        contact_dist_m: its distance (MuJoCo lists a contact within the geoms' margins, 0.02 m
+            for the ant and the walls, before they touch).
+        max_deviation: largest gap between the replayed and the open-floor states, any component.
+        max_reach_m: largest horizontal distance from the torso centre to the surface of any ant
+            geom, over every MuJoCo step of the replay.
+        reach_past_disc: first and last env step at which that reach exceeded the torso disc.
+        disc_radius_m: the torso disc of the collision check.
+    """
+
+    steps: int
+    contact_step: int | None
+    contact: tuple[str, str] | None
+    contact_dist_m: float
+    max_deviation: float
+    max_reach_m: float
+    reach_past_disc: tuple[int, int] | None
+    disc_radius_m: float
+
+    @property
+    def ok(self) -> bool:
+        return self.contact_step is None and self.max_deviation <= REPLAY_STATE_TOL
+
+    @property
+    def message(self) -> str:
+        dev = f"max state deviation {self.max_deviation:.3g} from the open floor"
+        if self.contact_step is not None:
+            ant, wall = self.contact
+            return (f"maze-world replay: wall contact at step {self.contact_step} "
+                    f"(ant geom '{ant}' and wall geom '{wall}' {self.contact_dist_m:.3f} m apart), "
+                    f"{dev} before it")
+        if self.max_deviation > REPLAY_STATE_TOL:
+            return f"maze-world replay: no wall contact, but {dev} (> {REPLAY_STATE_TOL:g})"
+        msg = f"maze-world replay: no wall contact, {dev}, leg reach {self.max_reach_m:.3f} m"
+        if self.reach_past_disc is not None:
+            a, b = self.reach_past_disc
+            where = f"step {a}" if a == b else f"steps {a}-{b}"
+            msg += f" (past the {self.disc_radius_m:g} m torso disc at {where})"
+        return msg
+
+
+def _is_ant(problem: PlanningProblem) -> bool:
+    if getattr(problem.robot, "name", None) != "ant":
+        return False
+    from ditree_envs.ant.robot import AntRobot  # MuJoCo loads only for ant problems
+
+    return isinstance(problem.robot, AntRobot)
+
+
+class _AntWorld:
+    """The maze world's MuJoCo model with the ant's and the walls' geom ids."""
+
+    def __init__(self, maze):
+        import mujoco
+
+        from ditree_envs.ant.robot import AntRobot
+
+        self.model = model = AntRobot(maze).model  # the env's world, solver warm start off
+        torso = model.body("torso").id
+        on_ant = model.body_rootid[model.geom_bodyid] == torso
+        self.ant = np.flatnonzero(on_ant)
+        self.is_ant = on_ant
+        self.is_wall = ((model.geom_bodyid == 0) & (model.geom_type == mujoco.mjtGeom.mjGEOM_BOX))
+        if not self.is_wall.any() and maze.grid.any():
+            raise RuntimeError("the maze-world model has no wall geoms")
+        self.torso = torso
+        capsule = model.geom_type[self.ant] == mujoco.mjtGeom.mjGEOM_CAPSULE
+        self.half_length = np.where(capsule, model.geom_size[self.ant, 1], 0.0)
+        self.radius = model.geom_size[self.ant, 0]
+
+    def reach(self, data) -> float:
+        """Horizontal distance from the torso centre to the farthest point of any ant geom."""
+        centre = data.geom_xpos[self.ant]
+        axis = data.geom_xmat[self.ant].reshape(-1, 3, 3)[:, :, 2]  # a capsule's local z
+        ends = np.stack([centre + self.half_length[:, None] * axis,
+                         centre - self.half_length[:, None] * axis])
+        rel = ends[..., :2] - data.xpos[self.torso, :2]
+        return float((np.sqrt((rel ** 2).sum(axis=-1)).max(axis=0) + self.radius).max())
+
+    def wall_contact(self, data) -> tuple[int, int, float] | None:
+        """The first contact between an ant geom and a wall geom: (ant id, wall id, distance)."""
+        if data.ncon == 0:
+            return None
+        pairs = data.contact.geom[: data.ncon]
+        hit = (self.is_ant[pairs[:, 0]] & self.is_wall[pairs[:, 1]]) | \
+              (self.is_wall[pairs[:, 0]] & self.is_ant[pairs[:, 1]])
+        if not hit.any():
+            return None
+        i = int(np.argmax(hit))
+        a, b = (int(g) for g in pairs[i])
+        dist = float(data.contact.dist[i])
+        return (a, b, dist) if self.is_ant[a] else (b, a, dist)
+
+
+@lru_cache(maxsize=8)
+def _ant_world(maze) -> _AntWorld:
+    return _AntWorld(maze)
+
+
+def replay_ant_in_maze_world(problem: PlanningProblem, actions: np.ndarray,
+                             open_floor: np.ndarray | None = None) -> MazeWorldReplay:
+    """Replay ``actions`` from ``problem.start`` in the maze world (walls as MuJoCo boxes).
+
+    Every MuJoCo step (5 per env step) is checked twice for contacts between the ant and a wall:
+    the contacts MuJoCo found inside the step, and those at the state it ends in; the leg reach
+    is measured at each of those states. Stops at the first wall contact.
+
+    Args:
+        problem: an ant problem.
+        actions: ``[k, 8]`` the executed actions (within bounds).
+        open_floor: ``[k+1, 29]`` the open-floor states of the same actions, to compare with;
+            computed here when not given (or when the problem's robot simulates the walls itself).
+    """
+    import mujoco
+
+    from ditree_envs.ant.robot import FRAME_SKIP, NQ, AntRobot
+
+    acts = np.asarray(actions, dtype=np.float64)
+    if open_floor is None or problem.robot.wall_contacts:
+        open_floor = AntRobot().propagate(problem.start[None], acts[None])[0]
+    world = _ant_world(problem.maze)
+    m = world.model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetData(m, d)  # time 0, as propagate starts
+    d.qpos[:] = problem.start[:NQ]
+    d.qvel[:] = problem.start[NQ:]
+    mujoco.mj_forward(m, d)
+    disc = float(problem.robot.torso_radius)
+    reach = [(0, world.reach(d))]  # (env step, reach) at every MuJoCo state
+    contact = world.wall_contact(d)
+    contact_step = 0 if contact is not None else None
+    max_dev, steps = 0.0, 0
+    for t in range(1, len(acts) + 1):
+        if contact is not None:
+            break
+        d.ctrl[:] = acts[t - 1]
+        for _ in range(FRAME_SKIP):
+            mujoco.mj_step(m, d)
+            contact = world.wall_contact(d)  # found inside the step (its integrator stages)
+            if contact is None:
+                mujoco.mj_forward(m, d)  # the state the step ends in (changes nothing after)
+                contact = world.wall_contact(d)
+                reach.append((t, world.reach(d)))
+            if contact is not None:
+                contact_step = t
+                break
+        steps = t
+        if contact is None:
+            state = np.concatenate([d.qpos, d.qvel])
+            max_dev = max(max_dev, float(np.max(np.abs(state - open_floor[t]))))
+    past = [t for t, r in reach if r > disc]
+    names, dist = None, float("nan")
+    if contact is not None:
+        names = tuple(m.geom(g).name or f"geom {g}" for g in contact[:2])
+        dist = contact[2]
+    return MazeWorldReplay(steps, contact_step, names, dist, max_dev, max(r for _, r in reach),
+                           (past[0], past[-1]) if past else None, disc)

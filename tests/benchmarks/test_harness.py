@@ -18,9 +18,17 @@ import numpy as np
 import pytest
 
 from benchmarks.cli import main
-from benchmarks.runner import BenchConfig, make_problem, run_benchmark, trial_seed
+from benchmarks.runner import (
+    BenchConfig,
+    TrialSpec,
+    _result_payload,
+    finish_trial,
+    make_problem,
+    run_benchmark,
+    trial_seed,
+)
 from benchmarks.store import COLUMNS, read_results
-from benchmarks.validate import POSITION_TOL_M, validate_solution
+from benchmarks.validate import validate_solution
 from ditree_envs.scenarios import get_scenario, read_scenario_file
 from planners.base import PlanResult, register_planner
 
@@ -149,25 +157,39 @@ def test_validator_accepts_the_known_good_path(problem):
     assert v2.valid and "ignored" in v2.message and v2.steps == len(actions)
 
 
-def test_validator_rejects_tampered_solutions(problem):
+def test_validator_rejects_the_tampered_toy_solution(problem):
+    """The toy-tamper planner's path (each validator check on its own: test_validate.py)."""
     states, actions = straight_solution(problem)
     bad = validate_solution(problem, tamper(actions), states)
     assert not bad.valid
-    assert "collision" in bad.message or "does not reach the goal" in bad.message
-    short = validate_solution(problem, actions[:-20])
-    assert not short.valid and "does not reach the goal" in short.message
-    shifted = states.copy()
-    shifted[40:, 1] += 10 * POSITION_TOL_M
-    lie = validate_solution(problem, actions, shifted)
-    assert not lie.valid and "disagree" in lie.message
-    nan = actions.copy()
-    nan[5, 0] = np.nan
-    assert "not finite" in validate_solution(problem, nan).message
-    big = actions.copy()
-    big[3, 1] = 5.0
-    assert "outside the bounds" in validate_solution(problem, big).message
-    assert "shape" in validate_solution(problem, actions[:, :1]).message
-    assert not validate_solution(problem, np.zeros((0, 2))).valid
+    assert bad.message.startswith("the path does not reach the goal"), bad.message
+
+
+# --- the status of a trial ----------------------------------------------------------------------
+def _outcome(problem, actions: np.ndarray, tts: float, plan_wall_s: float = 0.5) -> dict:
+    """A trial process's outcome message for a planner that returned ``actions``."""
+    states = problem.propagate(problem.start[None], actions[None])[0]
+    result = PlanResult(True, states, actions, time_to_solution_s=tts, iterations=1, tree_size=1,
+                        implementation="hand-built")
+    return {"kind": "result", "result": _result_payload(result, keep_tree=False),
+            "plan_wall_s": plan_wall_s, "setup_s": 0.1, "trial_wall_s": plan_wall_s + 0.1}
+
+
+def test_a_solution_found_after_the_budget_is_late(problem, scenario_file):
+    spec = TrialSpec("car", "toy-straight", read_scenario_file(scenario_file)[0], 0, 0, budget_s=1.0,
+                     grace_s=1.0)
+    _, actions = straight_solution(problem)
+    row, _ = finish_trial(spec, _outcome(problem, actions, tts=0.5))
+    assert (row["status"], row["success"], row["valid"]) == ("solved", True, True)
+    row, _ = finish_trial(spec, _outcome(problem, actions, tts=1.5))
+    assert (row["status"], row["success"], row["valid"]) == ("late", False, True)
+    assert row["error"] == "solution found at 1.500 s, after the 1 s budget"
+    assert row["time_to_solution_s"] == 1.5 and row["path_length_m"] > 7  # measured all the same
+    # a planner that does not time itself is timed by its plan() call
+    row, _ = finish_trial(spec, _outcome(problem, actions, tts=float("nan"), plan_wall_s=1.2))
+    assert (row["status"], row["time_to_solution_s"]) == ("late", 1.2)
+    row, _ = finish_trial(spec, _outcome(problem, tamper(actions), tts=1.5))
+    assert (row["status"], row["success"], row["valid"]) == ("invalid", False, False)
 
 
 def test_seeds_are_stable_and_shared_across_planners():
@@ -203,7 +225,7 @@ def test_one_crash_or_hang_costs_one_trial(mixed_run):
     assert good["time_to_solution_s"] <= 1.0 and good["implementation"] == "toy-straight"
     lie, = rows["toy-tamper"]
     assert (lie["status"], lie["success"], lie["valid"]) == ("invalid", False, False)
-    assert lie["validation"]
+    assert lie["validation"].startswith("the path does not reach the goal")
     hang, = rows["toy-hang"]
     assert (hang["status"], hang["success"], hang["valid"]) == ("timeout", False, None)
     assert "hard-killed" in hang["error"]
