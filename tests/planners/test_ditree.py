@@ -12,6 +12,8 @@ from ditree_envs.maze import Maze  # noqa: E402
 from ditree_envs.problem import PlanningProblem  # noqa: E402
 from planners import make_planner  # noqa: E402
 from planners.learning.checkpoint import CheckpointError  # noqa: E402
+from planners.learning.sampler import FlowSampler  # noqa: E402
+from planners.samplers import MixtureSampler, UniformSampler  # noqa: E402
 
 OPEN = [[1] * 7] + [[1, 0, 0, 0, 0, 0, 1] for _ in range(5)] + [[1] * 7]
 ELL = [
@@ -57,24 +59,54 @@ def test_ditree_solves_a_tiny_open_map_with_the_shipped_checkpoint():
     assert solved >= 18, f"ditree solved {solved}/20"
 
 
-def test_ditree_and_dp_return_only_validated_paths():
+def test_ditree_and_dp_solve_an_ell_with_validated_paths():
     problem = _problem(ELL, (1, 1), 0.0, (4, 4))
     for name in ("ditree", "dp"):
         planner = make_planner(name)
+        solved = 0
         for seed in range(4):
             r = planner.plan(problem, budget_s=2.0, seed=seed)
             if r.success:
                 _check_path(problem, r)
+                solved += 1
             else:
                 assert len(r.actions) == 0
+        assert solved >= 3, f"{name} solved {solved}/4"  # both take about 0.1 s here
 
 
 def test_ditree_is_reproducible_for_a_seed():
     problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
     a = make_planner("ditree").plan(problem, budget_s=5.0, seed=3)
     b = make_planner("ditree").plan(problem, budget_s=5.0, seed=3)
-    assert a.success and b.success
+    c = make_planner("ditree").plan(problem, budget_s=5.0, seed=4)
+    assert a.success and b.success and c.success
     np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.states, b.states)
+    assert a.actions.shape != c.actions.shape or not np.array_equal(a.actions, c.actions)  # seeded
+
+
+def test_uniform_fraction_sends_a_share_of_the_expansions_to_uniform_actions():
+    problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
+    assert isinstance(make_planner("ditree")._backbone("car").sampler, FlowSampler)
+    calls: dict[float, dict[str, int]] = {}
+    for fraction in (0.5, 1.0):
+        planner = make_planner("ditree", uniform_fraction=fraction)
+        mixture = planner._backbone("car").sampler
+        assert isinstance(mixture, MixtureSampler) and mixture.fraction == fraction
+        assert isinstance(mixture.first, FlowSampler)
+        assert isinstance(mixture.second, UniformSampler) and mixture.second.horizon == 64
+        rows = calls[fraction] = {"policy": 0, "uniform": 0}
+        for key, sampler in (("policy", mixture.first), ("uniform", mixture.second)):
+            def counted(problem, states, *args, _inner=sampler.sample, _key=key, _rows=rows, **kw):
+                _rows[_key] += len(states)
+                return _inner(problem, states, *args, **kw)
+            sampler.sample = counted
+        r = planner.plan(problem, budget_s=3.0, seed=0)
+        assert r.success and r.params["uniform_fraction"] == fraction
+        _check_path(problem, r)
+        assert rows["policy"] + rows["uniform"] == r.iterations
+    assert calls[1.0]["policy"] == 0 and calls[1.0]["uniform"] > 0
+    assert calls[0.5]["policy"] > 0 and calls[0.5]["uniform"] > 0
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):

@@ -1,0 +1,94 @@
+"""Action samplers: :class:`planners.samplers.MixtureSampler` sends each row to one of two
+samplers, a ``fraction`` of them to the second, and puts every answer back in its own row."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ditree_envs.car.robot import CAR
+from ditree_envs.maze import Maze
+from ditree_envs.problem import PlanningProblem
+from planners.base import Deadline
+from planners.samplers import MixtureSampler
+from planners.tree import SampleContext
+
+HORIZON = 4
+
+
+class _Recorder:
+    """A sampler whose actions say who made them (``[..., 0]``) and for which row (``[..., 1]``)."""
+
+    def __init__(self, label: float):
+        self.label = label
+        self.rows: list[np.ndarray] = []
+        self.nodes: list[np.ndarray] = []
+
+    def sample(self, problem, states, targets, rng, context=None):
+        np.testing.assert_array_equal(targets[:, 0], states[:, 0])  # states and targets stay paired
+        self.rows.append(states[:, 0].copy())
+        if context is not None:
+            self.nodes.append(np.asarray(context.nodes).copy())
+        rng.random(len(states))  # a sampler draws from the same generator
+        out = np.empty((len(states), HORIZON, 2))
+        out[..., 0] = self.label
+        out[..., 1] = states[:, :1]
+        return out
+
+
+@pytest.fixture(scope="module")
+def problem() -> PlanningProblem:
+    maze = Maze.load([[1, 1, 1], [1, 0, 1], [1, 1, 1]], name="cell")
+    return PlanningProblem(CAR, maze, CAR.start_state((0.0, 0.0)), np.zeros(2), CAR.goal_tolerance)
+
+
+def _rows(k: int) -> np.ndarray:
+    s = np.zeros((k, CAR.state_dim))
+    s[:, 0] = np.arange(k)  # the row id, to follow each row through the mixture
+    return s
+
+
+def test_a_fraction_of_the_rows_goes_to_the_second_sampler(problem):
+    K = 4000
+    first, second = _Recorder(0.0), _Recorder(1.0)
+    states = _rows(K)
+    context = SampleContext(tree=None, nodes=np.arange(K) + 100, deadline=Deadline(60.0))
+    out = MixtureSampler(first, second, 0.25).sample(problem, states, states.copy(),
+                                                     np.random.default_rng(0), context)
+    assert out.shape == (K, HORIZON, 2)
+    from_second = out[:, 0, 0] == 1.0
+    assert 0.22 < from_second.mean() < 0.28
+    np.testing.assert_array_equal(out[..., 1], np.repeat(states[:, :1], HORIZON, axis=1))  # own row
+    assert (out[from_second, :, 0] == 1.0).all() and (out[~from_second, :, 0] == 0.0).all()
+    np.testing.assert_array_equal(second.rows[0], np.flatnonzero(from_second))
+    np.testing.assert_array_equal(first.rows[0], np.flatnonzero(~from_second))
+    np.testing.assert_array_equal(second.nodes[0], np.flatnonzero(from_second) + 100)
+    np.testing.assert_array_equal(first.nodes[0], np.flatnonzero(~from_second) + 100)
+
+
+def test_the_split_is_seeded(problem):
+    states = _rows(200)
+
+    def split(seed: int) -> np.ndarray:
+        out = MixtureSampler(_Recorder(0.0), _Recorder(1.0), 0.5).sample(
+            problem, states, states, np.random.default_rng(seed))
+        return out[:, 0, 0]
+
+    np.testing.assert_array_equal(split(3), split(3))
+    assert not np.array_equal(split(3), split(4))
+
+
+@pytest.mark.parametrize("fraction, calls", [(0.0, (1, 0)), (1.0, (0, 1))])
+def test_fraction_zero_and_one_use_one_sampler(problem, fraction, calls):
+    first, second = _Recorder(0.0), _Recorder(1.0)
+    states = _rows(50)
+    out = MixtureSampler(first, second, fraction).sample(problem, states, states,
+                                                         np.random.default_rng(0))
+    assert (len(first.rows), len(second.rows)) == calls
+    assert (out[:, :, 0] == fraction).all()
+
+
+@pytest.mark.parametrize("fraction", [-0.1, 1.5])
+def test_a_fraction_outside_zero_one_is_refused(fraction):
+    with pytest.raises(ValueError, match="mixture fraction"):
+        MixtureSampler(_Recorder(0.0), _Recorder(1.0), fraction)
