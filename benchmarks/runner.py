@@ -1,10 +1,20 @@
 """Trials: what one is, where its problem and seed come from, and how it is run.
 
-Each trial runs in a process of its own. The supervisor (the harness, or a Ray task) gives the
-planner ``budget_s`` and hard-kills the process at ``budget_s + grace_s`` after planning began, so
-a crash or a hang costs that trial and nothing else. Validation, quality metrics and plots happen
-in the supervisor, after the trial process has ended, outside any timed region and in a process
-the planner never ran in.
+Each trial runs in a fresh Python process of its own (started with ``spawn``: nothing is
+inherited, so every import and load a planner needs is paid inside the trial and counted). The
+trial process builds the problem and the planner and calls the planner's optional ``prepare``
+(one-off loads such as a policy network) under the set-up allowance (``setup_timeout_s``); only
+then does it plan. The supervisor (the harness, or a Ray task) gives the planner ``budget_s`` and
+hard-kills the process at ``budget_s + grace_s`` after planning began, so a slow load never costs
+a trial its budget, and a crash or a hang costs that trial and nothing else.
+
+Two clocks per trial: ``time_to_solution_s`` is the planner's own, planning after set-up;
+``cold_time_to_solution_s`` is measured by the supervisor from the moment it launches the trial
+process (interpreter start, imports, problem, planner, ``prepare``) plus the planning time, the
+same way for every planner: what a user waits for who runs one query in a new process.
+
+Validation, quality metrics and plots happen in the supervisor, after the trial process has ended,
+outside any timed region and in a process the planner never ran in.
 
 Backends: ``local`` keeps up to ``workers`` trial processes alive at once; ``ray`` sends each trial
 to a Ray cluster as a task, and the task runs the very same isolated trial on its node.
@@ -50,9 +60,6 @@ ROBOT_ENVS = {
 ROBOT_EXTRAS = {"ant": "ant"}
 #: How long building the problem and the planner may take before a trial counts as hung [s].
 SETUP_TIMEOUT_S = 300.0
-#: Modules the fork server imports once, so that each trial process starts warm.
-PRELOAD = ["numpy", "gymnasium", "ditree_envs", "ditree_envs.car.env", "planners", "benchmarks.runner",
-           "benchmarks.validate", "benchmarks._warm"]
 #: Thread-count variables set to 1 for trial processes (two threads on two contended cores ran
 #: 10x slower here; one trial per core is the unit of parallelism).
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
@@ -276,7 +283,7 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
     stage = "setup"
     try:
         load_plugins(spec.plugins)
-        from planners.base import make_planner
+        from planners.base import make_planner, prepare_planner
         if mode == "probe":
             planner = make_planner(spec.planner, **spec.params)
             conn.send({"kind": "probe", "params": planner_params(planner, spec.params),
@@ -284,12 +291,14 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
             return
         problem = make_problem(spec.robot, spec.scenario, spec.seed)
         planner = make_planner(spec.planner, **spec.params)
+        prepare_s = prepare_planner(planner, problem)
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)
         setup_s = time.perf_counter() - t0
-        conn.send({"kind": "started", "setup_s": setup_s})
+        conn.send({"kind": "started", "setup_s": setup_s, "prepare_s": prepare_s})
         stage = "plan"
         signal.alarm(int(math.ceil(spec.budget_s + spec.grace_s + 10)))
+        t_plan = time.monotonic()  # CLOCK_MONOTONIC: the supervisor's launch time is on the same clock
         t1 = time.perf_counter()
         result = planner.plan(problem, spec.budget_s, spec.seed)
         plan_wall = time.perf_counter() - t1
@@ -297,6 +306,7 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
         stage = "result"
         payload = _result_payload(result, keep_tree=spec.plot)
         conn.send({"kind": "result", "result": payload, "plan_wall_s": plan_wall, "setup_s": setup_s,
+                   "prepare_s": prepare_s, "plan_started_monotonic": t_plan,
                    "peak_rss_mb": _peak_rss_mb(), "params": planner_params(planner, spec.params)})
     except BaseException as exc:  # noqa: B036  (a planner's SystemExit is a crash too)
         missing = exc.name if isinstance(exc, ImportError) else None
@@ -317,23 +327,44 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
 _CONTEXT = None
 
 
-def _mp_context(robot: str | None = None):
-    """A fork-server context (spawn where there is none), with warm preloaded modules.
-
-    The server starts at the first trial; the robot's env module is preloaded when known then.
-    """
+def _mp_context():
+    """The ``spawn`` context: each trial a fresh interpreter, one thread per numeric library."""
     global _CONTEXT
     if _CONTEXT is None:
         for var in THREAD_VARS:
             os.environ[var] = "1"
-        if "forkserver" in mp.get_all_start_methods():
-            ctx = mp.get_context("forkserver")
-            extra = [ROBOT_ENVS[robot].split(":")[0]] if robot in ROBOT_ENVS else []
-            ctx.set_forkserver_preload(list(dict.fromkeys(PRELOAD + extra)))
-        else:
-            ctx = mp.get_context("spawn")
-        _CONTEXT = ctx
+        _CONTEXT = mp.get_context("spawn")
     return _CONTEXT
+
+
+def _log_dir() -> Path:
+    """Where trial processes write their output while they run; a supervisor that was killed
+    leaves its files here, and the next one removes them (:func:`_clean_stale_logs`)."""
+    d = Path(tempfile.gettempdir()) / f"ditree-trial-logs-{os.getuid() if hasattr(os, 'getuid') else 0}"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def _clean_stale_logs() -> int:
+    """Remove trial logs of supervisors that are no longer running; returns how many."""
+    removed = 0
+    for f in _log_dir().glob("trial-*.log"):
+        try:
+            pid = int(f.name.split("-")[1])
+            os.kill(pid, 0)
+            continue  # its supervisor is alive
+        except (ValueError, IndexError):
+            pass
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        try:
+            f.unlink()
+            removed += 1
+        except OSError:
+            pass
+    return removed
 
 
 class _TrialProcess:
@@ -341,7 +372,7 @@ class _TrialProcess:
 
     def __init__(self, ctx, spec: TrialSpec, mode: str):
         self.spec = spec
-        fd, self.log_path = tempfile.mkstemp(prefix="ditree-trial-", suffix=".log")
+        fd, self.log_path = tempfile.mkstemp(prefix=f"trial-{os.getpid()}-", suffix=".log", dir=_log_dir())
         os.close(fd)
         reader, writer = ctx.Pipe(duplex=False)
         life_r, self.lifeline = ctx.Pipe(duplex=False)  # never written: closes when we die
@@ -355,6 +386,7 @@ class _TrialProcess:
         self.phase = "setup"
         self.deadline = self.t_start + spec.setup_timeout_s
         self.setup_s = float("nan")
+        self.prepare_s = float("nan")
         self.outcome: dict | None = None
 
     def on_readable(self) -> None:
@@ -367,6 +399,7 @@ class _TrialProcess:
         if msg.get("kind") == "started":
             self.phase = "plan"
             self.setup_s = float(msg["setup_s"])
+            self.prepare_s = float(msg.get("prepare_s", float("nan")))
             self.deadline = time.monotonic() + self.spec.budget_s + self.spec.grace_s
             return
         self.outcome = msg
@@ -387,6 +420,9 @@ class _TrialProcess:
         self.lifeline.close()
         out = self.outcome or {"kind": "died", "exitcode": self.proc.exitcode, "phase": self.phase}
         out.setdefault("setup_s", self.setup_s)
+        out.setdefault("prepare_s", self.prepare_s)
+        if "plan_started_monotonic" in out:
+            out["cold_setup_s"] = float(out["plan_started_monotonic"]) - self.t_start
         out["trial_wall_s"] = time.monotonic() - self.t_start
         out["host"] = socket.gethostname()
         try:
@@ -404,14 +440,14 @@ class _TrialProcess:
 
 
 def run_isolated(specs: list[TrialSpec], workers: int, on_outcome: Callable[[TrialSpec, dict], None], *,
-                 mode: str = "trial", tick: Callable[[int], None] | None = None,
-                 robot: str | None = None) -> None:
+                 mode: str = "trial", tick: Callable[[int], None] | None = None) -> None:
     """Run each spec in its own process, at most ``workers`` at a time, hard-killing overruns.
 
     ``on_outcome(spec, outcome)`` is called in this process as each trial ends; ``tick(n_running)``
     about once a second (for a live progress bar).
     """
-    ctx = _mp_context(robot or next((s.robot for s in specs if s.robot), None))
+    ctx = _mp_context()
+    _clean_stale_logs()
     pending = deque(specs)
     running: list[_TrialProcess] = []
     try:
@@ -485,6 +521,7 @@ def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[s
         "robot": spec.robot, "planner": spec.planner, "scenario": spec.scenario.name, "trial": spec.trial,
         "seed": spec.seed, "success": False, "valid": None, "time_limit_s": spec.budget_s,
         "trial_wall_s": outcome.get("trial_wall_s"), "setup_s": outcome.get("setup_s"),
+        "prepare_s": outcome.get("prepare_s"), "cold_setup_s": outcome.get("cold_setup_s"),
         "params": json.dumps(spec.params, sort_keys=True), "host": outcome.get("host"),
         "iterations": None, "tree_size": None, "finished_at": now_iso(),
     }
@@ -517,6 +554,8 @@ def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[s
                    extra=json.dumps(res["extra"], sort_keys=True)[:4000] if res["extra"] else "")
         params = res["params"] or outcome.get("params") or spec.params
         row["params"] = json.dumps(params, sort_keys=True, default=str)
+        load = res["extra"].get("policy_load_s") if isinstance(res["extra"], dict) else None
+        row["policy_load_s"] = load if isinstance(load, (int, float)) else None
         for phase, secs in res["time_split"].items():
             col = f"time_{phase}_s"
             if col in TIME_SPLIT_COLUMNS:
@@ -526,6 +565,8 @@ def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[s
             tts = outcome.get("plan_wall_s", float("nan"))  # the planner did not time itself
         if res["success"]:
             row["time_to_solution_s"] = tts
+            cold = outcome.get("cold_setup_s")
+            row["cold_time_to_solution_s"] = cold + tts if cold is not None and math.isfinite(tts) else None
             validation = validate_solution(_problem_for(spec), res["actions"], res["states"])
             row["valid"] = validation.valid
             row["validation"] = validation.message
@@ -612,7 +653,7 @@ def probe_planners(names: list[str], params: dict[str, dict], plugins: tuple[str
         else:
             out[spec.planner] = ProbeResult(spec.planner, False, error=f"building it failed ({kind})")
 
-    run_isolated(specs, max(1, workers), done, mode="probe", robot=robot)
+    run_isolated(specs, max(1, workers), done, mode="probe")
     return out
 
 

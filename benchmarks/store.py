@@ -34,11 +34,12 @@ KEY = ("robot", "planner", "scenario", "trial")
 #: Column order of ``results.csv``. See docs/benchmark.md for what each one means.
 COLUMNS = [
     "robot", "planner", "scenario", "trial", "seed", "status", "success", "valid",
-    "time_to_solution_s", "path_length_m", "path_duration_s", "min_clearance_m", "smoothness",
-    "iterations", "tree_size", "implementation", "time_limit_s", "plan_wall_s", "trial_wall_s",
-    "setup_s", "time_sampling_s", "time_propagation_s", "time_collision_s",
-    "time_nearest_neighbour_s", "path_steps", "goal_distance_m", "peak_rss_mb", "params", "error",
-    "validation", "extra", "host", "finished_at",
+    "time_to_solution_s", "cold_time_to_solution_s", "path_length_m", "path_duration_s",
+    "min_clearance_m", "smoothness", "iterations", "tree_size", "implementation", "time_limit_s",
+    "plan_wall_s", "trial_wall_s", "setup_s", "prepare_s", "cold_setup_s", "policy_load_s",
+    "time_sampling_s", "time_propagation_s", "time_collision_s", "time_nearest_neighbour_s",
+    "path_steps", "goal_distance_m", "peak_rss_mb", "params", "error", "validation", "extra", "host",
+    "finished_at",
 ]
 BOOL_COLUMNS = {"success", "valid"}
 INT_COLUMNS = {"trial", "seed", "iterations", "tree_size", "path_steps"}

@@ -1,0 +1,86 @@
+"""The two clocks and the load allowance: planning time, cold time, and a slow prepare() that must
+never cost a trial its budget.
+
+This module doubles as a planner plugin (``--plugin <this file>``) for the trial processes.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.runner import BenchConfig, run_benchmark
+from benchmarks.store import read_results
+from ditree_envs.scenarios import read_scenario_file
+from planners.base import PlanResult, prepare_planner, register_planner
+
+PLUGIN = str(Path(__file__).resolve())
+OPEN_MAP = ["1,1,1,1,1,1,1,1,1,1,1,1"] + ["1,0,0,0,0,0,0,0,0,0,0,1"] * 3 + ["1,1,1,1,1,1,1,1,1,1,1,1"]
+LOAD_S = 2.5  # longer than budget + grace below
+
+
+class SlowLoad:
+    """Loads for LOAD_S seconds in prepare(), then drives straight to the goal (0.2 s of planning)."""
+
+    name = "clock-slow-load"
+
+    def __init__(self):
+        self.loaded = False
+
+    def prepare(self, problem) -> None:
+        time.sleep(LOAD_S)
+        self.loaded = True
+
+    def plan(self, problem, budget_s, seed):
+        if not self.loaded:
+            self.prepare(problem)
+        t0 = time.perf_counter()
+        time.sleep(0.2)
+        states, actions = [problem.start], []
+        while not problem.goal_reached(states[-1][None])[0]:
+            actions.append(np.array([10.0, 0.0]))
+            states.append(problem.propagate(states[-1][None], actions[-1][None, None])[0, 1])
+        return PlanResult.solved(problem, np.array(states), np.array(actions), time.perf_counter() - t0,
+                                 extra={"policy_load_s": LOAD_S})
+
+
+register_planner("clock-slow-load", SlowLoad)
+
+
+@pytest.fixture(scope="module")
+def scenarios(tmp_path_factory):
+    d = tmp_path_factory.mktemp("clocks")
+    (d / "maps").mkdir()
+    (d / "maps" / "open.csv").write_text("\n".join(OPEN_MAP) + "\n")
+    f = d / "mine.csv"
+    f.write_text("scenario_name,maze_name,start_row,start_col,start_deg,goal_row,goal_col\n"
+                 "Open,open,2,1,0,2,9\n")
+    return read_scenario_file(f)
+
+
+def test_a_slow_load_gets_its_own_allowance_and_both_clocks_are_recorded(tmp_path, scenarios):
+    cfg = BenchConfig(robot="car", planners=["clock-slow-load"], scenarios=scenarios, trials=1,
+                      time_limit_s=1.0, grace_s=0.5, out_dir=tmp_path / "out", plugins=(PLUGIN,))
+    counts = run_benchmark(cfg, progress=False)
+    assert counts == {"solved": 1}, counts  # not hard-killed: the load ran before the kill clock
+    (row,) = read_results(tmp_path / "out")
+    tts, cold = row["time_to_solution_s"], row["cold_time_to_solution_s"]
+    assert 0.2 <= tts < 1.0
+    assert row["prepare_s"] >= LOAD_S and row["policy_load_s"] == LOAD_S
+    # cold: process launch, imports, problem, the load, then planning
+    assert row["cold_setup_s"] > row["prepare_s"]
+    assert cold == pytest.approx(row["cold_setup_s"] + tts)
+    assert cold < row["trial_wall_s"]
+
+
+def test_prepare_planner_is_optional():
+    class NoPrepare:
+        name = "x"
+
+    assert prepare_planner(NoPrepare(), None) == 0.0
+    p = SlowLoad()
+    p.prepare = lambda problem: None
+    assert prepare_planner(p, None) < 0.1
