@@ -23,12 +23,14 @@ import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, param, params_dict, resolve_robot_defaults
+from .base import Deadline, PlanResult, param, params_dict, resolve_robot_defaults
+from .checks import Ranges, check_params
 from .tree import finish_path
 
 
@@ -54,6 +56,16 @@ class OMPLRRTConfig:
                                       "throttle, steering for the car); a power of two, as above")
     intermediate_states: bool = param(False, "add every propagation step as a tree node (goal "
                                              "tested at every step, 64x larger tree)")
+
+    #: Allowed ranges of the numeric tunables (inclusive).
+    RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "heading_weight": (0.0, None),
+                                "other_weight": (0.0, None), "min_steps": (0, None),
+                                "max_steps": (0, None)}
+
+    def __post_init__(self) -> None:
+        check_params(self, self.RANGES)
+        if self.state_space not in ("realvector", "compound"):
+            raise ValueError(f"state_space must be 'realvector' or 'compound', got {self.state_space!r}")
 
 
 # --- the robot's scalar hooks ------------------------------------------------------------------
@@ -150,8 +162,6 @@ class OMPLRRT:
     def __init__(self, **params):
         self.cfg = OMPLRRTConfig(**params)
         check_durations(self.cfg)
-        if self.cfg.state_space not in ("realvector", "compound"):
-            raise ValueError(f"state_space must be 'realvector' or 'compound', got {self.cfg.state_space!r}")
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         cfg = resolve_robot_defaults(self.cfg, DURATION_DEFAULTS, problem.robot.name)
@@ -178,7 +188,8 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
         stop_at_first_goal_hit: also stop as soon as a state inside the goal is tested (for
             anytime planners such as SST, which keep improving after their first solution).
     """
-    t0 = time.perf_counter()
+    deadline = Deadline(budget_s)  # the same budget rule as every planner (inf: until solved)
+    t0 = deadline.start
     cfg = resolve_robot_defaults(cfg, DURATION_DEFAULTS, problem.robot.name)
     try:
         from ompl import base as ob
@@ -233,13 +244,15 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
     ss.setPlanner(make_planner(oc, si))
     ss.setup()
 
-    remaining = budget_s - (time.perf_counter() - t0)
     status = None
-    if remaining > 0:
-        ptc = ob.timedPlannerTerminationCondition(remaining)
+    if not deadline.expired():
+        # the Deadline itself, not OMPL's timed condition: that one overflows on a huge budget
+        # (1e10 s, inf) and ends at once
         if stop_at_first_goal_hit:
-            ptc = ob.plannerOrTerminationCondition(
-                ptc, ob.PlannerTerminationCondition(lambda: goal.first_hit is not None))
+            ptc = ob.PlannerTerminationCondition(
+                lambda: goal.first_hit is not None or deadline.expired())
+        else:
+            ptc = ob.PlannerTerminationCondition(deadline.expired)
         status = ss.solve(ptc)
     elapsed = time.perf_counter() - t0
     solved = status is not None and ss.haveExactSolutionPath()

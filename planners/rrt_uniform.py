@@ -7,10 +7,12 @@ of :class:`planners.samplers.UniformSampler`, so the two differ only in where ac
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param
+from .checks import Ranges
 from .samplers import UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
@@ -24,6 +26,9 @@ class UniformRRTConfig(BackboneConfig):
                          "64 = one action per edge; 8 explored best on validation)")
     min_steps: int = param(0, "if > 0, draw each edge's length uniformly in min_steps..horizon "
                               "(OMPL-style random durations); 0 = fixed horizon")
+
+    RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "horizon": (1, None), "hold": (1, None),
+                                "min_steps": (0, None)}
 
 
 class UniformRRT:

@@ -25,12 +25,14 @@ length. By default the search stops at the first solution (the comparison point 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param, resolve_robot_defaults
+from .checks import Ranges
 from .nn import NearestNeighbors
 from .ompl_rrt import DURATION_DEFAULTS, check_durations
 from .samplers import UniformSampler
@@ -57,6 +59,10 @@ class SSTConfig(BackboneConfig):
     implementation: str = param("auto", "'auto': OMPL's control.SST when the installed OMPL can "
                                         "construct it, else the project's; 'ditree': always the "
                                         "project's")
+
+    RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "selection_radius": (0.0, None),
+                                "pruning_radius": (0.0, None), "min_steps": (0, None),
+                                "max_steps": (0, None)}
 
 
 class SSTBackbone(RRTBackbone):

@@ -30,13 +30,14 @@ rule.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
 from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
+from .checks import Ranges, check_params
 from .nn import NearestNeighbors
 
 
@@ -195,6 +196,14 @@ class BackboneConfig:
     max_failures: int = param(0, "retire a node from selection once this many expansions from it "
                                  "were dropped (edges into a wall); 0 = never. The root stays")
 
+    #: Allowed ranges of the numeric tunables (inclusive); subclasses extend it.
+    RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "batch_size": (1, None),
+                                "min_prefix_steps": (1, None), "heading_weight": (0.0, None),
+                                "max_failures": (0, None)}
+
+    def __post_init__(self) -> None:
+        check_params(self, self.RANGES)
+
 
 def finish_path(problem: PlanningProblem, actions: np.ndarray, elapsed: float, common: dict) -> PlanResult:
     """Re-simulate ``actions`` from the start, cut at the first goal state, and verify the path.
@@ -240,12 +249,6 @@ class RRTBackbone:
 
     def __init__(self, sampler: ActionSampler, cfg: BackboneConfig,
                  implementation: str = "ditree RRT (numpy)"):
-        if cfg.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {cfg.batch_size}")
-        if not 0.0 <= cfg.goal_bias <= 1.0:
-            raise ValueError(f"goal_bias must be in [0, 1], got {cfg.goal_bias}")
-        if (cfg.max_failures or 0) < 0:
-            raise ValueError(f"max_failures must be >= 0 (0 = never retire a node), got {cfg.max_failures}")
         self.sampler = sampler
         self.cfg = cfg
         self.implementation = implementation
