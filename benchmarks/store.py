@@ -2,8 +2,11 @@
 
 ``DIR/results.csv`` holds one row per finished trial, written (flushed and fsync'ed) as each trial
 ends, keyed by ``(robot, planner, scenario, trial)``. A rerun on the same folder skips the keys
-already present, so a run killed with ``kill -9`` loses at most the trials that were in flight;
-a torn last line (the process died mid-write) is cut off when the file is reopened.
+already present, so a run killed with ``kill -9`` loses at most the trials that were in flight.
+The file is read record by record (:func:`scan_results`): a torn row (the process died
+mid-write), a block of NUL bytes (a crash of the machine) or a cell that does not parse is
+skipped with a warning, the rows after it are kept, and a torn tail is cut off when the file is
+reopened, so the next row starts on a line of its own; the trials lost that way run again.
 ``DIR/run.json`` records, for every invocation, the machine, the package versions, the git
 commit, the command line and the planner parameters.
 """
@@ -20,7 +23,9 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -57,6 +62,10 @@ class StoreError(RuntimeError):
     """A results folder that cannot be used (another run holds it, or a foreign results file)."""
 
 
+class StoreWarning(UserWarning):
+    """Lines of a results file that hold no trial were skipped or cut off (their trials rerun)."""
+
+
 def trial_key(row: dict[str, Any]) -> tuple[str, str, str, int]:
     return (str(row["robot"]), str(row["planner"]), str(row["scenario"]), int(row["trial"]))
 
@@ -75,42 +84,154 @@ def format_value(value: Any) -> str:
 
 
 def parse_value(column: str, text: str) -> Any:
-    """Inverse of :func:`format_value` for a known column (missing -> None / nan)."""
-    if column in TEXT_COLUMNS:
+    """Inverse of :func:`format_value` for a known column (missing -> None / nan); a column this
+    version does not know is kept as text.
+
+    Raises:
+        ValueError: a cell that is not what its column holds (``abc`` in a number column).
+    """
+    if column in TEXT_COLUMNS or column not in COLUMNS:
         return text
     if column in BOOL_COLUMNS:
+        if text not in ("True", "False", ""):
+            raise ValueError(f"{column} must be True, False or empty")
         return {"True": True, "False": False}.get(text)
     if text == "":
         return None if column in INT_COLUMNS else float("nan")
-    if column in INT_COLUMNS:
-        return int(float(text))
-    return float(text)
+    try:
+        return int(float(text)) if column in INT_COLUMNS else float(text)
+    except (ValueError, OverflowError):
+        raise ValueError(f"{column} is not a number") from None
+
+
+def _typed_row(header: list[str], fields: list[str]) -> dict[str, Any]:
+    """One record as a typed row; a ValueError says why it is not a trial of this file."""
+    if any("\0" in v for v in fields):
+        raise ValueError("NUL bytes")
+    if len(fields) != len(header):
+        raise ValueError(f"{len(fields)} fields instead of {len(header)}")
+    row = {k: parse_value(k, v) for k, v in zip(header, fields)}
+    if not all(row.get(k) for k in KEY[:3]) or row.get("trial") is None or row["trial"] < 0:
+        raise ValueError("no robot, planner, scenario or trial")
+    if row.get("status", "solved") not in STATUSES:
+        raise ValueError("no known status")
+    return row
+
+
+@dataclass
+class Scan:
+    """What :func:`scan_results` found in a results file.
+
+    Attributes:
+        header: the column names (None for an empty file).
+        rows: the typed rows, the first of any duplicate key kept.
+        damaged: ``(first line, last line, why)`` (1-based, the first line's reason) of each run
+            of lines that hold no trial: a row torn by a kill, garbage (NUL blocks after a
+            crash), a cell that does not parse.
+        clean_end: the byte offset just past the last good record (or the header): what follows
+            is a torn or garbled tail.
+    """
+
+    header: list[str] | None
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    damaged: list[tuple[int, int, str]] = field(default_factory=list)
+    clean_end: int = 0
+
+
+def scan_results(data: bytes) -> Scan:
+    """Parse a results file record by record, resynchronising at the next line after damage.
+
+    Every record starts at a line start. A record that does not parse as a trial (wrong number of
+    fields, NUL bytes, bad UTF-8, a cell that is not a number, no final newline) is skipped one
+    line at a time, so a torn multi-line error field cannot swallow the rows after it.
+    """
+    lines = data.split(b"\n")   # the last piece is b"" when the file ends with a newline
+    starts = [0]
+    for ln in lines:
+        starts.append(starts[-1] + len(ln) + 1)
+
+    def record_at(i: int) -> tuple[list[str] | None, int]:
+        """The fields of the record starting at line ``i`` (None: none) and the lines it spans."""
+        def text_lines():
+            for j in range(i, len(lines) - 1):   # only newline-terminated lines
+                yield lines[j].decode("utf-8") + "\n"
+        reader = csv.reader(text_lines())
+        try:
+            return next(reader), reader.line_num
+        except (UnicodeDecodeError, csv.Error, StopIteration):
+            return None, max(reader.line_num, 1)
+
+    scan = Scan(None)
+    bad: list[tuple[int, str]] = []
+    seen: set[tuple[str, str, str, int]] = set()
+    i, last = 0, len(lines) - 1
+    while i < last:
+        if not lines[i].strip():
+            i += 1
+            continue
+        fields, n = record_at(i)
+        if scan.header is None:
+            if fields is None or any("\0" in v for v in fields):
+                bad.append((i, "not a CSV header"))
+                i += 1
+                continue
+            scan.header, scan.clean_end = fields, starts[i + n]
+            i += n
+            continue
+        try:
+            if fields is None:
+                raise ValueError("not a CSV record")
+            row = _typed_row(scan.header, fields)
+        except ValueError as exc:
+            bad.append((i, str(exc)))
+            i += 1
+            continue
+        key = trial_key(row)
+        if key not in seen:
+            seen.add(key)
+            scan.rows.append(row)
+        scan.clean_end = starts[i + n]
+        i += n
+    if lines[last]:
+        bad.append((last, "no final newline"))
+    for i, why in bad:  # runs of consecutive damaged lines, 1-based, with the first one's reason
+        if scan.damaged and scan.damaged[-1][1] == i:
+            scan.damaged[-1] = (scan.damaged[-1][0], i + 1, scan.damaged[-1][2])
+        else:
+            scan.damaged.append((i + 1, i + 1, why))
+    return scan
+
+
+def _damage_note(path: Path, damaged: list[tuple[int, int, str]], cut: bool = False) -> str:
+    """A one-paragraph warning about the lines that held no trial."""
+    parts = [f"line {a} ({why})" if a == b else f"lines {a}-{b} ({why})" for a, b, why in damaged[:5]]
+    more = f" and {len(damaged) - 5} more" if len(damaged) > 5 else ""
+    what = "cut off a torn or garbled tail" if cut else "skipped damaged lines"
+    return (f"{path}: {what}: {', '.join(parts)}{more}; the trials there are not counted, and a "
+            f"resumed run runs them again")
 
 
 def read_results(path: str | Path) -> list[dict[str, Any]]:
     """Rows of a ``results.csv`` (or of the folder holding one), typed, the first of any duplicate key kept.
 
-    Unknown columns are kept as text, so a file from a newer version still reads.
+    Unknown columns are kept as text, so a file from a newer version still reads. Lines that
+    hold no trial (a torn row, garbage, a cell that does not parse) are skipped with a
+    :class:`StoreWarning`; the rows after them are kept.
     """
     path = Path(path)
     if path.is_dir():
         path = path / RESULTS_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no results file at {path}")
-    text = path.read_text()
-    if text and not text.endswith("\n"):  # torn last line of a killed run
-        text = text[: text.rfind("\n") + 1]
-    rows, seen = [], set()
-    for raw in csv.DictReader(io.StringIO(text)):
-        if None in raw or any(v is None for v in raw.values()):
-            continue  # a row with the wrong number of fields
-        row = {k: parse_value(k, v) for k, v in raw.items()}
-        key = trial_key(row)
-        if key in seen:
-            continue
-        seen.add(key)
-        rows.append(row)
-    return rows
+    scan = scan_results(path.read_bytes())
+    if scan.header is None:
+        return []
+    missing = [k for k in KEY if k not in scan.header]
+    if missing:
+        raise ValueError(f"{path} is not a results file (no column {', '.join(missing)})")
+    if scan.damaged:
+        warnings.warn(_damage_note(path, scan.damaged), StoreWarning, stacklevel=2)
+    return scan.rows
 
 
 class ResultStore:
@@ -140,17 +261,21 @@ class ResultStore:
         self.dir.mkdir(parents=True, exist_ok=True)
         self._acquire_lock()
         if self.path.exists():
-            self._repair_tail()
-            with open(self.path, newline="") as fh:
-                header = next(csv.reader(fh), None)
-            if header is None:
+            data = self.path.read_bytes()
+            scan = scan_results(data)
+            if scan.header is None and scan.damaged:
+                raise StoreError(f"{self.path} holds no CSV header: "
+                                 f"{_damage_note(self.path, scan.damaged)}; move it away or use a "
+                                 f"new --out folder")
+            if scan.header is None:
                 self.path.unlink()
-            elif header != COLUMNS:
-                missing = [c for c in COLUMNS if c not in header]
+            elif scan.header != COLUMNS:
+                missing = [c for c in COLUMNS if c not in scan.header]
                 raise StoreError(f"{self.path} was written with other columns (missing {missing}); "
                                  f"use a new --out folder")
             else:
-                self.rows_read = read_results(self.path)
+                self._report_damage(scan, data)
+                self.rows_read = scan.rows
                 self.done = {trial_key(r) for r in self.rows_read}
         new = not self.path.exists()
         self._fh = open(self.path, "a", newline="")
@@ -177,12 +302,19 @@ class ResultStore:
             self._lock = None
             raise StoreError(f"another ditree-bench run is writing to {self.dir}") from None
 
-    def _repair_tail(self) -> None:
-        """Cut off a torn last line left by a process killed in the middle of a write."""
-        with open(self.path, "rb+") as fh:
-            data = fh.read()
-            if data and not data.endswith(b"\n"):
-                fh.truncate(data.rfind(b"\n") + 1)
+    def _report_damage(self, scan: Scan, data: bytes) -> None:
+        """Cut off a torn or garbled tail (left by a process killed in the middle of a write, so
+        that the next row starts on a line of its own) and warn about every damaged line."""
+        line = 1 + data[:scan.clean_end].count(b"\n")
+        tail = [d for d in scan.damaged if d[0] >= line]
+        inside = [d for d in scan.damaged if d[0] < line]
+        if scan.clean_end < len(data):
+            with open(self.path, "rb+") as fh:
+                fh.truncate(scan.clean_end)
+                os.fsync(fh.fileno())
+            warnings.warn(_damage_note(self.path, tail, cut=True), StoreWarning, stacklevel=3)
+        if inside:
+            warnings.warn(_damage_note(self.path, inside), StoreWarning, stacklevel=3)
 
     # --- writing ----------------------------------------------------------------------------
     def _write_line(self, values: Iterable[str]) -> None:
