@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shlex
 import sys
 import time
+import warnings
 from pathlib import Path
 
 #: Planners of a run without ``--planners``: those of them that are registered and available.
@@ -27,6 +29,9 @@ DEFAULT_SCENARIOS = ("Race", "Corridor", "Warehouse1")
 DEFAULT_TRIALS = 2
 DEFAULT_TIME_LIMIT_S = 10.0
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
+#: The largest --time-limit and --grace [s] (about 11.6 days): a trial's backstop is a
+#: ``signal.alarm`` of budget + grace + 10 whole seconds, which must stay below 2**31.
+MAX_SECONDS = 1_000_000
 SUBCOMMANDS = ("run", "report", "export", "list")
 
 
@@ -82,13 +87,15 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="ditree-bench", description="Benchmark kinodynamic planners on the DiTree mazes. "
+        prog="ditree-bench", description="Benchmark kinodynamic planners on the DiTree mazes.\n"
         "'ditree-bench' alone runs a short default benchmark and prints its table.",
-        epilog="Subcommands: run (default), report DIR, export DIR --ompl-log FILE, list. "
-               "'ditree-bench run -h' lists the run options.")
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command")
-    _add_run_args(sub.add_parser("run", help="run a benchmark (the default)",
-                                 description="Run planners x scenarios x trials, one process per trial."))
+    run = sub.add_parser("run", help="run a benchmark (the default)",
+                         description="Run planners x scenarios x trials, one process per trial.")
+    _add_run_args(run)
+    parser.epilog = ("Subcommands: run (default), report DIR, export DIR --ompl-log FILE, list.\n"
+                     "With no subcommand, the options are those of 'run':\n\n" + run.format_help())
     rep = sub.add_parser("report", help="tables, curves and an HTML page from a results folder")
     rep.add_argument("dir", metavar="DIR")
     rep.add_argument("--reference", default="rrt", help="planner for the relative path length (default rrt)")
@@ -189,6 +196,24 @@ def _check_problems(robot: str, scenarios) -> None:
                              f"{type(exc).__name__}: {exc}") from None
 
 
+def _check_seconds(flag: str, value: float, zero_ok: bool) -> None:
+    """A duration flag: finite, > 0 (or >= 0) and at most :data:`MAX_SECONDS`."""
+    low_ok = value >= 0 if zero_ok else value > 0
+    if not (math.isfinite(value) and low_ok and value <= MAX_SECONDS):
+        raise UsageError(f"{flag} must be {'>= 0' if zero_ok else '> 0'} seconds and at most "
+                         f"{MAX_SECONDS} (about 11.6 days), got {value:g}")
+
+
+def _check_out(out: Path) -> None:
+    """The results folder: a folder, or a path where one can be made."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; give a folder (new, or one to resume)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create the results folder: {exc.strerror or exc}") from None
+
+
 def _default_out(robot: str) -> Path:
     return Path("runs") / f"bench-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -201,14 +226,13 @@ def cmd_run(args) -> int:
 
     if args.robot not in ROBOT_ENVS:
         raise UsageError(f"unknown robot {args.robot!r}; choose from {', '.join(ROBOT_ENVS)}")
-    if not args.time_limit > 0:
-        raise UsageError(f"--time-limit must be > 0 seconds, got {args.time_limit:g}")
+    _check_seconds("--time-limit", args.time_limit, zero_ok=False)
     if args.trials < 1:
         raise UsageError(f"--trials must be at least 1, got {args.trials}")
     if args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
-    if args.grace is not None and args.grace < 0:
-        raise UsageError(f"--grace must be >= 0 seconds, got {args.grace:g}")
+    if args.grace is not None:
+        _check_seconds("--grace", args.grace, zero_ok=True)
     if args.address and args.backend != "ray":
         raise UsageError("--address needs --backend ray")
     if args.backend == "ray":
@@ -238,7 +262,7 @@ def cmd_run(args) -> int:
         elif pr.missing_module:
             print(f"skipping planner {name!r}: its optional dependency {pr.missing_module!r} is not "
                   f"installed ({pr.error})", file=sys.stderr)
-        elif explicit:
+        elif explicit or name in params:  # asked for, or given --param: the user's to fix
             raise UsageError(f"planner {name!r} cannot be built with params {params.get(name, {})}: "
                              f"{pr.error}")
         else:
@@ -249,6 +273,7 @@ def cmd_run(args) -> int:
         raise UsageError(f"no planner to run (wanted: {wanted}; registered: {known})")
 
     out = Path(args.out) if args.out else _default_out(args.robot)
+    _check_out(out)
     cfg = BenchConfig(robot=args.robot, planners=usable, scenarios=scenarios, trials=args.trials,
                       time_limit_s=float(args.time_limit), out_dir=out, workers=args.workers,
                       backend=args.backend, address=args.address, plot=args.plots, plugins=plugins,
@@ -314,6 +339,23 @@ def cmd_list(args) -> int:
     return 0
 
 
+def _show_store_warnings(command: str) -> None:
+    """Print a :class:`~benchmarks.store.StoreWarning` (lines of results.csv that were dropped)
+    as one plain line, every time; other warnings as usual."""
+    from .store import StoreWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, *rest, **kw) -> None:
+        if issubclass(category, StoreWarning):
+            print(f"ditree-bench {command}: warning: {message}", file=sys.stderr)
+        else:
+            shown(message, category, *rest, **kw)
+
+    warnings.simplefilter("always", StoreWarning)
+    warnings.showwarning = show
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or (argv[0] not in SUBCOMMANDS and argv[0] not in ("-h", "--help")):
@@ -322,7 +364,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = {"run": cmd_run, "report": cmd_report, "export": cmd_export, "list": cmd_list}[args.command]
     try:
-        return command(args)
+        with warnings.catch_warnings():
+            _show_store_warnings(args.command)
+            return command(args)
     except UsageError as exc:
         parser.exit(2, f"ditree-bench {args.command}: error: {exc}\n")
     except KeyboardInterrupt:
