@@ -48,7 +48,7 @@ from scipy.signal import lfilter
 
 from ..car import dynamics
 from ..car.robot import CAR
-from ..maze import Maze
+from ..maze import MapError, Maze
 
 REF_DS = 0.02            # m between reference samples
 REF_EXTENSION = 1.5      # m of straight reference beyond the goal, so the lookahead is defined
@@ -368,7 +368,9 @@ def plan_episode(maze: Maze, config: CarExpertConfig, master_seed: int, attempt:
             goal = tuple(int(v) for v in ok[rng.integers(len(ok))])
             break
     else:
-        raise ValueError(f"map {maze.name!r} has no free cells {config.min_path_cells} steps apart")
+        raise MapError(f"map {maze.name!r} has no two connected free cells {config.min_path_cells} or "
+                       f"more grid steps apart (the car expert's min_path_cells): an episode needs a "
+                       f"start and a goal that far apart; use a larger map")
     cost = 1.0 + config.wall_penalty * near_wall + config.path_jitter * rng.random(maze.shape)
     path = grid_path(maze, start, goal, cost)
     first = path[1] - path[0]

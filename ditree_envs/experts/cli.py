@@ -76,7 +76,7 @@ def _run_car(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from . import dataset as ds
-    from .car_expert import CarExpertConfig, GenerationReport, generate
+    from .car_expert import CarExpertConfig, GenerationReport, generate, plan_episode
     from .stats import DatasetStats, write_report
 
     if args.max_steps > CAR_MAX_STEPS:
@@ -93,6 +93,10 @@ def _run_car(args: argparse.Namespace) -> int:
         raise CliError(f"dataset {dataset_id!r} already exists at {final}; pass --force to overwrite it")
 
     config = CarExpertConfig()
+    try:  # a map without start/goal pairs far enough apart fails here, before anything runs
+        plan_episode(maze, config, args.seed, 0, args.max_steps)
+    except MapError as exc:
+        raise CliError(str(exc)) from None
     report = GenerationReport()
     bar = tqdm(total=args.episodes, unit="ep", disable=args.no_progress, dynamic_ncols=True,
                desc="car expert")
@@ -206,6 +210,15 @@ def _run_stats(args: argparse.Namespace) -> int:
     return 0
 
 
+def _remove_stale_temporaries() -> None:
+    """Delete what a killed run left under the datasets root (hundreds of MB), and say so."""
+    from . import dataset as ds
+
+    removed = ds.remove_stale_temporaries()
+    if removed:
+        print(f"ditree-dataset: {ds.describe_removed(removed)}", file=sys.stderr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ditree-dataset", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -228,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ditree-dataset``; returns the exit status."""
     args = build_parser().parse_args(argv)
     try:
+        if args.command in ROBOTS:
+            _remove_stale_temporaries()
         return args.run(args)
     except CliError as exc:
         print(f"ditree-dataset {args.command}: error: {exc}", file=sys.stderr)

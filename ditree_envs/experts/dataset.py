@@ -12,7 +12,8 @@ configuration, seed and drop report.
 
 Writing is all-or-nothing: the dataset is built under a hidden temporary root beside the real
 one (same file system, ignored by Minari's listings), compressed, and moved into place with one
-``os.replace``. An interruption leaves nothing behind at the dataset's id.
+``os.replace``. An interruption leaves nothing behind at the dataset's id; the temporary root of a
+writer that was killed is removed when the next one starts (:func:`remove_stale_temporaries`).
 """
 
 from __future__ import annotations
@@ -155,16 +156,30 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _remove_stale(root: Path) -> None:
-    """Delete temporary folders left by killed writers (their process no longer exists)."""
-    for d in root.iterdir():
+def remove_stale_temporaries(root: Path | None = None) -> list[tuple[Path, int]]:
+    """Delete the hidden temporary folders of writers that were killed (their process no longer
+    exists); returns each folder removed and its size in bytes."""
+    root = datasets_root() if root is None else root
+    removed = []
+    for d in sorted(root.iterdir()):
         if d.is_dir() and d.name.startswith((_TMP_PREFIX, _TRASH_PREFIX)):
             try:
                 pid = int(d.name.split("-")[2])
             except (IndexError, ValueError):
                 continue
             if not _pid_alive(pid):
+                size = sum(f.stat().st_size for f in d.rglob("*") if f.is_file() and not f.is_symlink())
                 shutil.rmtree(d, ignore_errors=True)
+                removed.append((d, size))
+    return removed
+
+
+def describe_removed(removed: list[tuple[Path, int]]) -> str:
+    """One line about the stale temporaries removed (for the CLI and the warning)."""
+    total = sum(size for _, size in removed) / 2**20
+    names = ", ".join(str(d) for d, _ in removed)
+    return (f"removed {len(removed)} temporary folder(s) left by a killed dataset writer "
+            f"({total:.1f} MB): {names}")
 
 
 def compress_hdf5(path: Path, level: int = 4, min_bytes: int = 1 << 16) -> None:
@@ -232,7 +247,9 @@ def write_dataset(dataset_id: str, batches: Iterable[list[tuple[object, dict]]],
     if final.exists() and not force:
         raise DatasetExistsError(f"dataset {dataset_id!r} already exists at {final}; "
                                  f"pass --force (force=True) to overwrite it")
-    _remove_stale(root)
+    removed = remove_stale_temporaries(root)
+    if removed:
+        warnings.warn(describe_removed(removed), stacklevel=2)
     tag = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
     tmp_root = root / f"{_TMP_PREFIX}{tag}"
     trash = root / f"{_TRASH_PREFIX}{tag}"

@@ -4,6 +4,9 @@ not finite, stepping before reset. A huge heading is wrapped, so observations st
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -87,3 +90,44 @@ def test_ant_step_before_reset_and_bad_cells():
             env.reset(seed=0, options={"start_heading_deg": math.nan})
     finally:
         env.close()
+
+
+# --- ditree-dataset ----------------------------------------------------------------------------
+TINY = "1,1,1,1\n1,0,0,1\n1,0,0,1\n1,1,1,1\n"
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_dataset_on_a_map_without_distant_cells_is_a_one_line_error(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("minari")
+    from ditree_envs.experts.cli import main
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    (tmp_path / "tiny.csv").write_text(TINY)
+    assert main(["car", "--episodes", "1", "--map", str(tmp_path / "tiny.csv"), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "ditree-dataset car: error: map 'tiny' has no two connected free cells 3 or more grid steps " \
+           "apart" in err and "Traceback" not in err
+
+
+def test_dataset_start_removes_what_a_killed_writer_left(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("minari")
+    from ditree_envs.experts.cli import main
+
+    root = tmp_path / "datasets"
+    stale = root / f".ditree-tmp-{_dead_pid()}-0123abcd"
+    live = root / f".ditree-tmp-{os.getpid()}-0123abcd"  # a writer still running: kept
+    for d in (stale, live):
+        (d / "ditree" / "x-v0" / "data").mkdir(parents=True)
+        (d / "ditree" / "x-v0" / "data" / "main_data.hdf5").write_bytes(b"\0" * 3 * 2**20)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    (tmp_path / "tiny.csv").write_text(TINY)
+    main(["car", "--episodes", "1", "--map", str(tmp_path / "tiny.csv"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert not stale.exists() and live.exists()
+    assert ("ditree-dataset: removed 1 temporary folder(s) left by a killed dataset writer (3.0 MB): "
+            f"{stale}") in err
