@@ -7,11 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import ditree_envs.ant  # noqa: F401  (sets a headless MUJOCO_GL before MuJoCo is imported)
 from benchmarks.validate import REPLAY_STATE_TOL, replay_ant_in_maze_world, validate_solution
 from ditree_envs.maze import Maze
 from ditree_envs.problem import PlanningProblem
 
-mujoco = pytest.importorskip("mujoco")
+pytest.importorskip("mujoco")
 pytest.importorskip("gymnasium_robotics")
 
 from ditree_envs.ant.robot import ANT, AntRobot  # noqa: E402

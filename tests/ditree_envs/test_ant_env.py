@@ -15,6 +15,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ditree_envs
+import ditree_envs.ant  # noqa: F401  (sets a headless MUJOCO_GL before MuJoCo is imported)
 from ditree_envs import MapError, Maze, get_scenario
 from ditree_envs.registration import ant_env_ids
 
@@ -167,11 +168,15 @@ def test_open_floor_and_maze_world_agree_on_valid_prefixes():
     acts = rng.uniform(-1, 1, (12, 60, 8))
     a, b = ANT.propagate(starts, acts), walls.propagate(starts, acts)
     invalid = ANT.in_collision(maze, a)
+    diverged = 0
     for i in range(len(starts)):
         differs = np.flatnonzero(np.any(a[i] != b[i], axis=1))
         if len(differs):
+            diverged += 1
             assert invalid[i, :differs[0] + 1].any(), f"trajectory {i} diverges while valid"
-    assert np.array_equal(a[~invalid.any(axis=1)], b[~invalid.any(axis=1)])
+    valid = ~invalid.any(axis=1)
+    assert diverged >= 2 and valid.sum() >= 2  # both halves of the claim are exercised (4 and 2)
+    assert np.array_equal(a[valid], b[valid])
 
 
 def test_propagate_is_stateless_and_batched():
@@ -315,7 +320,11 @@ def test_render_modes():
         warnings.simplefilter("always")
         img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3
-    if not caught:
+    fallback = [w for w in caught if "drawing the top-down view without OpenGL" in str(w.message)]
+    if fallback:  # no usable OpenGL here: one warning, and the drawing instead
+        assert len(fallback) == 1
+        np.testing.assert_array_equal(img, env.unwrapped.render_top_down())
+    else:
         assert img.shape == (120, 160, 3) and img.std() > 5
     env.close()
 

@@ -147,8 +147,40 @@ def test_ant_training_checkpoint_and_sampler(ant_trained, tmp_path):
     np.testing.assert_array_equal(a, b)
     with pytest.raises(CheckpointError, match="trained for robot 'ant'"):
         FlowSampler(policy, robot="car")
-    res = rollout(policy, problem, n=2, max_steps=8, execute=2, rng=np.random.default_rng(0))
-    assert 0 <= res["success"] + res["collision"] <= 1
+    runs = [rollout(policy, problem, n=2, max_steps=8, execute=2, rng=np.random.default_rng(0))
+            for _ in range(2)]
+    assert runs[0] == runs[1]
+
+
+class _StandStill:
+    """A stand-in for the ant's FlowPolicy: zero torques, so every rollout's outcome is known."""
+
+    robot = "ant"
+
+    def predict_action(self, obs, rng=None, noise=None):
+        return np.zeros((len(obs["rel_goal"]), 16, 8))
+
+
+def test_ant_rollout_outcomes_standing_still():
+    """Goal 1 m away: reached at the first step; 10 m away: neither reached nor collided, the best
+    distance the start's; sliding into a wall: a collision."""
+    room = _open_ant_problem()
+    xy = room.start[:2]
+
+    def run(start, goal) -> dict:
+        p = PlanningProblem(ANT, room.maze, start, np.asarray(goal, float), ANT.goal_tolerance)
+        return rollout(_StandStill(), p, n=2, max_steps=8, execute=4, rng=np.random.default_rng(0))
+
+    assert run(room.start, xy + [1.0, 0.0]) == {"success": 1.0, "collision": 0.0, "steps_to_goal": 1.0,
+                                                 "best_distance": pytest.approx(1.0, abs=0.05)}
+    far = run(room.start, xy + [8.0, 6.0])
+    assert (far["success"], far["collision"], far["steps_to_goal"]) == (0.0, 0.0, None)
+    assert far["best_distance"] == pytest.approx(10.0, abs=0.05)
+    wall_x = room.maze.cell_to_world((1, 1))[0] - ANT.cell_size / 2  # the west wall of the room
+    towards = ANT.start_state([wall_x + 1.25, xy[1]])
+    towards[15] = -3.0  # torso sliding west at 3 m/s: the disc reaches the wall within a step
+    near = run(towards, xy + [8.0, 6.0])
+    assert (near["success"], near["collision"], near["steps_to_goal"]) == (0.0, 1.0, None)
 
 
 def _open_ant_problem() -> PlanningProblem:
@@ -161,7 +193,8 @@ def _open_ant_problem() -> PlanningProblem:
 
 def test_shipped_ant_checkpoint_plans_on_an_open_map():
     """DiTree and DP with the shipped ant policy on a 3 x 3-cell room (8 m apart diagonally, 11 m):
-    every returned path is re-validated by the benchmark's checker; DiTree succeeds in >= 90 %."""
+    every returned path is re-validated by the benchmark's checker (the maze-world replay included);
+    DiTree succeeds in >= 90 %, DP on its one seed."""
     from benchmarks.validate import validate_solution
     from planners.base import make_planner
     from planners.learning.sampler import default_checkpoint
@@ -179,8 +212,10 @@ def test_shipped_ant_checkpoint_plans_on_an_open_map():
             assert validate_solution(problem, res.actions, res.states).valid
             wins += 1
     assert wins >= 9
-    res = make_planner("dp").plan(problem, budget_s=10.0, seed=0)
-    assert not res.success or validate_solution(problem, res.actions, res.states).valid
+    res = make_planner("dp").plan(problem, budget_s=10.0, seed=0)  # about 1 s here
+    assert res.success
+    v = validate_solution(problem, res.actions, res.states)
+    assert v.valid and "maze-world replay: no wall contact" in v.message, v.message
 
 
 def test_shipping_halves_a_large_checkpoint(ant_trained, tmp_path):

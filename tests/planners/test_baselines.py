@@ -110,7 +110,10 @@ def test_sst_prunes_and_anytime_improves(tiny):
     first = make_planner("sst", implementation="ditree").plan(tiny, 1.0, 1)
     best = make_planner("sst", implementation="ditree", anytime=True).plan(tiny, 1.0, 1)
     assert first.success and best.success
-    assert first.extra["nodes_added"] >= first.tree_size
+    for res in (first, best):  # the cost compared below is the returned path's length
+        length = np.linalg.norm(np.diff(res.states[:, :2], axis=0), axis=1).sum()
+        assert res.extra["solution_cost"] == pytest.approx(length, rel=1e-9)
+        assert len(res.tree) == res.tree_size - 1  # one edge into every live node but the root
     assert best.extra["nodes_added"] > best.tree_size          # dominated nodes were deleted
     assert best.extra["solution_cost"] <= first.extra["solution_cost"] + 1e-9
     assert best.time_to_solution_s == pytest.approx(first.time_to_solution_s, abs=0.3)

@@ -220,10 +220,56 @@ def test_validation_rollouts_run(trained):
     ckpt = trained[0]
     policy = FlowPolicy.from_checkpoint(ckpt, backend="torch")
     problem = validation_problems(["ValSmall"])["ValSmall"]
-    res = rollout(policy, problem, n=4, max_steps=48, execute=8, rng=np.random.default_rng(0))
-    assert set(res) == {"success", "collision", "best_distance", "steps_to_goal"}
-    assert 0 <= res["success"] + res["collision"] <= 1
-    assert res["best_distance"] <= problem.goal_distance(problem.start[None])[0] + 1e-9
+    runs = [rollout(policy, problem, n=4, max_steps=48, execute=8, rng=np.random.default_rng(0))
+            for _ in range(2)]
+    assert set(runs[0]) == {"success", "collision", "best_distance", "steps_to_goal"}
+    assert runs[0] == runs[1]  # the policy's noise comes from rng alone
+
+
+class ScriptedPolicy:
+    """A stand-in for FlowPolicy that always proposes one action, held: outcomes known in advance."""
+
+    def __init__(self, robot: str, action, horizon: int = 64):
+        self.robot = robot
+        self.action = np.asarray(action, dtype=np.float64)
+        self.horizon = horizon
+
+    def predict_action(self, obs, rng=None, noise=None):
+        return np.tile(self.action, (len(obs["rel_goal"]), self.horizon, 1))
+
+
+def _room(rows: list[str]):
+    from ditree_envs.maze import Maze
+    from ditree_envs.problem import PlanningProblem
+
+    maze = Maze.load([[int(c) for c in row] for row in rows], name="room")
+    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((2, 1))),
+                           maze.cell_to_world((2, 9)), CAR.goal_tolerance, name="room")
+
+
+ROOM = ["1" * 12] + ["1" + "0" * 10 + "1"] * 3 + ["1" * 12]
+WALLED = [row[:5] + "1" + row[6:] for row in ROOM]  # a wall across the room at column 5
+
+
+def test_rollout_outcomes_on_scripted_drives():
+    """Full throttle straight at the goal: reached at a known step; through a wall: a collision,
+    the best distance being the closest approach before it; standing still: neither."""
+    full = ScriptedPolicy("car", [10.0, 0.0])
+    room, walled = _room(ROOM), _room(WALLED)
+    path = room.propagate(room.start[None], np.tile([10.0, 0.0], (300, 1))[None])[0]
+    k = int(np.argmax(room.goal_reached(path)))
+    bad = int(np.argmax(~walled.is_valid(path)))
+    assert 0 < bad < k < 300
+    res = rollout(full, room, n=3, max_steps=300, execute=8, rng=np.random.default_rng(0))
+    assert res == {"success": 1.0, "collision": 0.0, "steps_to_goal": float(k),
+                   "best_distance": pytest.approx(float(room.goal_distance(path[k])))}
+    res = rollout(full, walled, n=3, max_steps=300, execute=8, rng=np.random.default_rng(0))
+    assert (res["success"], res["collision"], res["steps_to_goal"]) == (0.0, 1.0, None)
+    assert res["best_distance"] == pytest.approx(float(walled.goal_distance(path[bad])))
+    still = rollout(ScriptedPolicy("car", [0.0, 0.0]), room, n=2, max_steps=48, execute=8,
+                    rng=np.random.default_rng(0))
+    assert (still["success"], still["collision"], still["steps_to_goal"]) == (0.0, 0.0, None)
+    assert still["best_distance"] == pytest.approx(float(room.goal_distance(room.start)))
 
 
 # --- checkpoints ----------------------------------------------------------------------------------
