@@ -109,7 +109,7 @@ def _typed_row(header: list[str], fields: list[str]) -> dict[str, Any]:
     if any("\0" in v for v in fields):
         raise ValueError("NUL bytes")
     if len(fields) != len(header):
-        raise ValueError(f"{len(fields)} fields instead of {len(header)}")
+        raise ValueError("a wrong number of fields")
     row = {k: parse_value(k, v) for k, v in zip(header, fields)}
     if not all(row.get(k) for k in KEY[:3]) or row.get("trial") is None or row["trial"] < 0:
         raise ValueError("no robot, planner, scenario or trial")
@@ -125,8 +125,8 @@ class Scan:
     Attributes:
         header: the column names (None for an empty file).
         rows: the typed rows, the first of any duplicate key kept.
-        damaged: ``(first line, last line, why)`` (1-based, the first line's reason) of each run
-            of lines that hold no trial: a row torn by a kill, garbage (NUL blocks after a
+        damaged: ``(first line, last line, why)`` (1-based; the reasons joined by "; ") of each
+            run of lines that hold no trial: a row torn by a kill, garbage (NUL blocks after a
             crash), a cell that does not parse.
         clean_end: the byte offset just past the last good record (or the header): what follows
             is a torn or garbled tail.
@@ -194,9 +194,10 @@ def scan_results(data: bytes) -> Scan:
         i += n
     if lines[last]:
         bad.append((last, "no final newline"))
-    for i, why in bad:  # runs of consecutive damaged lines, 1-based, with the first one's reason
+    for i, why in bad:  # runs of consecutive damaged lines, 1-based, with their reasons
         if scan.damaged and scan.damaged[-1][1] == i:
-            scan.damaged[-1] = (scan.damaged[-1][0], i + 1, scan.damaged[-1][2])
+            first, _, whys = scan.damaged[-1]
+            scan.damaged[-1] = (first, i + 1, whys if why in whys.split("; ") else f"{whys}; {why}")
         else:
             scan.damaged.append((i + 1, i + 1, why))
     return scan

@@ -44,8 +44,8 @@ def test_a_row_torn_inside_a_multiline_field_does_not_swallow_the_next_row(tmp_p
     data = _store_with(tmp_path, [_row(0), CRASH])
     torn = data[:data.index(b"line 3") + len(b"line 3\n")]  # killed mid-field, right after a newline
     (tmp_path / RESULTS_FILE).write_bytes(torn)
-    with pytest.warns(StoreWarning, match=r"cut off a torn or garbled tail: lines 3-4 .* "
-                                          r"runs them again"):
+    with pytest.warns(StoreWarning, match=r"cut off a torn or garbled tail: lines 3-4 \(a wrong number "
+                                          r"of fields\); .* runs them again"):
         store = ResultStore(tmp_path)
         store.open()
     assert store.done == {("car", "rrt", "Race", 0)}  # trial 1 runs again
@@ -93,6 +93,12 @@ def test_a_cell_that_is_not_a_number_skips_its_row(tmp_path):
     (tmp_path / RESULTS_FILE).write_bytes(data)
     with pytest.warns(StoreWarning, match=r"line 3 \(time_to_solution_s is not a number\)"):
         assert _trials(read_results(tmp_path)) == [0, 2]
+    torn = data[:data.index(b"car,rrt,Race,2") + 20]  # and a torn row right after it
+    (tmp_path / RESULTS_FILE).write_bytes(torn)
+    with pytest.warns(StoreWarning, match=r"lines 3-4 \(time_to_solution_s is not a number; no final "
+                                          r"newline\)"):
+        assert _trials(read_results(tmp_path)) == [0]
+    (tmp_path / RESULTS_FILE).write_bytes(data)
     with pytest.warns(StoreWarning, match="skipped damaged lines"):
         with ResultStore(tmp_path) as store:
             assert ("car", "rrt", "Race", 1) not in store.done
