@@ -29,9 +29,6 @@ DEFAULT_SCENARIOS = ("Race", "Corridor", "Warehouse1")
 DEFAULT_TRIALS = 2
 DEFAULT_TIME_LIMIT_S = 10.0
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
-#: The largest --time-limit and --grace [s] (about 11.6 days): a trial's backstop is a
-#: ``signal.alarm`` of budget + grace + 10 whole seconds, which must stay below 2**31.
-MAX_SECONDS = 1_000_000
 SUBCOMMANDS = ("run", "report", "export", "list")
 
 
@@ -197,7 +194,9 @@ def _check_problems(robot: str, scenarios) -> None:
 
 
 def _check_seconds(flag: str, value: float, zero_ok: bool) -> None:
-    """A duration flag: finite, > 0 (or >= 0) and at most :data:`MAX_SECONDS`."""
+    """A duration flag: finite, > 0 (or >= 0) and at most :data:`benchmarks.runner.MAX_SECONDS`."""
+    from .runner import MAX_SECONDS
+
     low_ok = value >= 0 if zero_ok else value > 0
     if not (math.isfinite(value) and low_ok and value <= MAX_SECONDS):
         raise UsageError(f"{flag} must be {'>= 0' if zero_ok else '> 0'} seconds and at most "
@@ -252,7 +251,7 @@ def cmd_run(args) -> int:
     params = _planner_params(args.param, planners)
 
     _check_problems(args.robot, scenarios)
-    probes = probe_planners(planners, params, plugins, workers=args.workers, robot=args.robot)
+    probes = probe_planners(planners, params, plugins, workers=args.workers)
     usable, planner_params = [], {}
     for name in planners:
         pr = probes[name]

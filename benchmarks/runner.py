@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from ditree_envs.maze import builtin_map_path
 from ditree_envs.problem import PlanningProblem
 from ditree_envs.scenarios import Scenario
 
@@ -65,6 +66,9 @@ SETUP_TIMEOUT_S = 300.0
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
                "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 LOG_TAIL_BYTES = 20_000
+#: The largest budget and grace [s] (about 11.6 days): a trial's backstop is a ``signal.alarm``
+#: of budget + grace + 10 whole seconds, which must stay below 2**31.
+MAX_SECONDS = 1_000_000
 TIME_SPLIT_COLUMNS = ("time_sampling_s", "time_propagation_s", "time_collision_s", "time_nearest_neighbour_s")
 
 
@@ -93,8 +97,9 @@ def make_problem(robot: str, scenario: Scenario, seed: int | None = None) -> Pla
     if scenario.split in ("test", "validation") and scenario.map_path is None:
         env = cls(scenario=scenario.name)
     else:
-        env = cls(maze_map=scenario.map_path or scenario.map_name, start_cell=scenario.start_cell,
-                  start_heading_deg=scenario.start_heading_deg, goal_cell=scenario.goal_cell)
+        env = cls(maze_map=scenario.map_path or builtin_map_path(scenario.map_name),
+                  start_cell=scenario.start_cell, start_heading_deg=scenario.start_heading_deg,
+                  goal_cell=scenario.goal_cell)
     try:
         env.reset(seed=seed)
         problem = env.unwrapped.planning_problem()
@@ -636,7 +641,7 @@ class ProbeResult:
 
 
 def probe_planners(names: list[str], params: dict[str, dict], plugins: tuple[str, ...] = (),
-                   workers: int = 1, robot: str | None = None) -> dict[str, ProbeResult]:
+                   workers: int = 1) -> dict[str, ProbeResult]:
     """Build each planner once in a throw-away process: finds missing optional dependencies
     without importing them into the harness, and reads the parameters each one runs with."""
     specs = [TrialSpec("", n, None, 0, 0, 1.0, 1.0, dict(params.get(n, {})), tuple(plugins),
@@ -783,8 +788,13 @@ def run_benchmark(cfg: BenchConfig, *, progress: bool = True) -> dict[str, int]:
     Rows are written as trials end. Rerunning with the same folder resumes: finished trials are
     skipped, unfinished ones are run again.
     """
-    if cfg.time_limit_s <= 0:
-        raise ValueError(f"the time limit must be > 0 seconds, got {cfg.time_limit_s}")
+    for name, value, low in (("time limit", cfg.time_limit_s, 0.0), ("grace", cfg.grace_s, None)):
+        if value is None and low is None:
+            continue
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value <= MAX_SECONDS
+                and (value > 0 if low == 0.0 else value >= 0)):
+            raise ValueError(f"the {name} must be a number of seconds {'> 0' if low == 0.0 else '>= 0'} "
+                             f"and at most {MAX_SECONDS:g}, got {value!r}")
     specs = expand_trials(cfg.robot, cfg.planners, cfg.scenarios, cfg.trials, cfg.time_limit_s,
                           params=cfg.params, plugins=cfg.plugins, plot=cfg.plot, grace_s=cfg.grace_s)
     counts: dict[str, int] = {}

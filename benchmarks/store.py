@@ -270,6 +270,10 @@ class ResultStore:
                                  f"new --out folder")
             if scan.header is None:
                 self.path.unlink()
+            elif scan.header != COLUMNS and set(scan.header) < set(COLUMNS):
+                self._upgrade(scan)  # written before some columns existed
+                self.rows_read = scan.rows
+                self.done = {trial_key(r) for r in self.rows_read}
             elif scan.header != COLUMNS:
                 missing = [c for c in COLUMNS if c not in scan.header]
                 raise StoreError(f"{self.path} was written with other columns (missing {missing}); "
@@ -282,6 +286,25 @@ class ResultStore:
         self._fh = open(self.path, "a", newline="")
         if new:
             self._write_line(COLUMNS)
+
+    def _upgrade(self, scan: Scan) -> None:
+        """Rewrite a results file whose columns are a subset of :data:`COLUMNS` (an older ditree)
+        with the current header, the new columns empty, atomically; damaged lines are dropped
+        with a warning, as on any reopen. A folder from an older version can then be resumed."""
+        if scan.damaged:
+            warnings.warn(_damage_note(self.path, scan.damaged), StoreWarning, stacklevel=3)
+        tmp = self.path.with_name(self.path.name + ".upgrade.tmp")
+        with open(tmp, "w", newline="") as fh:
+            writer = csv.writer(fh, lineterminator="\n")
+            writer.writerow(COLUMNS)
+            for row in scan.rows:
+                writer.writerow([format_value(row.get(c)) for c in COLUMNS])
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+        added = [c for c in COLUMNS if c not in scan.header]
+        warnings.warn(f"{self.path}: written by an older ditree; added the columns {added} (empty in "
+                      f"its {len(scan.rows)} rows)", StoreWarning, stacklevel=3)
 
     def close(self) -> None:
         if self._fh is not None:

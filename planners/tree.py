@@ -221,8 +221,7 @@ def finish_path(problem: PlanningProblem, actions: np.ndarray, elapsed: float, c
     if not ok:
         common["extra"]["resimulation_failed"] = True
         return PlanResult.failure(problem, **common)
-    return PlanResult(True, states, np.asarray(actions, dtype=np.float64), time_to_solution_s=elapsed,
-                      **common)
+    return PlanResult.solved(problem, states, actions, elapsed, **common)
 
 
 def first_true(mask: np.ndarray, limit: np.ndarray) -> np.ndarray:

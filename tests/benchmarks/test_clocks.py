@@ -84,3 +84,25 @@ def test_prepare_planner_is_optional():
     p = SlowLoad()
     p.prepare = lambda problem: None
     assert prepare_planner(p, None) < 0.1
+
+
+def test_a_folder_from_before_the_cold_clock_is_upgraded_and_resumes(tmp_path):
+    from benchmarks.store import COLUMNS, ResultStore, StoreWarning
+
+    old = [c for c in COLUMNS if c not in ("cold_time_to_solution_s", "cold_setup_s", "prepare_s",
+                                           "policy_load_s")]
+    row = {c: "" for c in old} | {"robot": "car", "planner": "rrt", "scenario": "Race", "trial": "0",
+                                  "seed": "1", "status": "solved", "success": "True",
+                                  "time_to_solution_s": "1.5"}
+    (tmp_path / "results.csv").write_text(",".join(old) + "\n" + ",".join(row[c] for c in old) + "\n")
+    with pytest.warns(StoreWarning, match="older ditree; added the columns"):
+        store = ResultStore(tmp_path)
+        store.open()
+    store.close()
+    with open(tmp_path / "results.csv") as f:
+        assert f.readline().strip().split(",") == COLUMNS
+    (r,) = read_results(tmp_path)
+    assert r["time_to_solution_s"] == 1.5 and r["status"] == "solved"
+    assert r["cold_time_to_solution_s"] != r["cold_time_to_solution_s"]  # empty: nan
+    with ResultStore(tmp_path) as again:  # current now: no second upgrade, the trial is done
+        assert ("car", "rrt", "Race", 0) in again.done
