@@ -30,6 +30,8 @@ ACTION_BOUND_TOL = 1e-6
 #: Largest allowed gap between the ant's maze-world replay and the open-floor re-simulation, in
 #: any state component. Without a wall contact the two are the same MuJoCo steps, bit for bit.
 REPLAY_STATE_TOL = 1e-9
+#: Runs of steps listed where a leg reaches past the torso disc (the rest are counted).
+MAX_RUNS = 4
 
 
 @dataclass
@@ -173,7 +175,8 @@ class MazeWorldReplay:
         max_deviation: largest gap between the replayed and the open-floor states, any component.
         max_reach_m: largest horizontal distance from the torso centre to the surface of any ant
             geom, over every MuJoCo step of the replay.
-        reach_past_disc: first and last env step at which that reach exceeded the torso disc.
+        reach_past_disc: the env steps at which that reach exceeded the torso disc, as runs
+            ``(first, last)`` of consecutive steps (the start pose is one: its legs are straight).
         disc_radius_m: the torso disc of the collision check.
     """
 
@@ -183,7 +186,7 @@ class MazeWorldReplay:
     contact_dist_m: float
     max_deviation: float
     max_reach_m: float
-    reach_past_disc: tuple[int, int] | None
+    reach_past_disc: list[tuple[int, int]]
     disc_radius_m: float
 
     @property
@@ -201,10 +204,12 @@ class MazeWorldReplay:
         if self.max_deviation > REPLAY_STATE_TOL:
             return f"maze-world replay: no wall contact, but {dev} (> {REPLAY_STATE_TOL:g})"
         msg = f"maze-world replay: no wall contact, {dev}, leg reach {self.max_reach_m:.3f} m"
-        if self.reach_past_disc is not None:
-            a, b = self.reach_past_disc
-            where = f"step {a}" if a == b else f"steps {a}-{b}"
-            msg += f" (past the {self.disc_radius_m:g} m torso disc at {where})"
+        if self.reach_past_disc:
+            runs = [f"{a}" if a == b else f"{a}-{b}" for a, b in self.reach_past_disc[:MAX_RUNS]]
+            more = len(self.reach_past_disc) - MAX_RUNS
+            where = ", ".join(runs) + (f" and {more} more" if more > 0 else "")
+            word = "step" if len(runs) == 1 and "-" not in runs[0] else "steps"
+            msg += f" (past the {self.disc_radius_m:g} m torso disc at {word} {where})"
         return msg
 
 
@@ -317,10 +322,16 @@ def replay_ant_in_maze_world(problem: PlanningProblem, actions: np.ndarray,
         if contact is None:
             state = np.concatenate([d.qpos, d.qvel])
             max_dev = max(max_dev, float(np.max(np.abs(state - open_floor[t]))))
-    past = [t for t, r in reach if r > disc]
+    past = sorted({t for t, r in reach if r > disc})
+    runs: list[tuple[int, int]] = []
+    for t in past:
+        if runs and t == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], t)
+        else:
+            runs.append((t, t))
     names, dist = None, float("nan")
     if contact is not None:
         names = tuple(m.geom(g).name or f"geom {g}" for g in contact[:2])
         dist = contact[2]
     return MazeWorldReplay(steps, contact_step, names, dist, max_dev, max(r for _, r in reach),
-                           (past[0], past[-1]) if past else None, disc)
+                           runs, disc)

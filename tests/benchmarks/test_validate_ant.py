@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 import ditree_envs.ant  # noqa: F401  (sets a headless MUJOCO_GL before MuJoCo is imported)
-from benchmarks.validate import REPLAY_STATE_TOL, replay_ant_in_maze_world, validate_solution
+from benchmarks.validate import (
+    REPLAY_STATE_TOL,
+    MazeWorldReplay,
+    replay_ant_in_maze_world,
+    validate_solution,
+)
 from ditree_envs.maze import Maze
 from ditree_envs.problem import PlanningProblem
 
@@ -53,11 +58,11 @@ def test_ant_path_clear_of_walls_is_valid_with_the_replay_line():
     assert v.steps > 20
     assert "; maze-world replay: no wall contact, max state deviation 0 from the open floor" in v.message
     # the start pose has the legs straight (ankles at 0, outside their 30-70 degree limits)
-    assert f"leg reach {START_POSE_REACH_M:.3f} m (past the 1.2 m torso disc at step" in v.message
+    assert f"leg reach {START_POSE_REACH_M:.3f} m (past the 1.2 m torso disc at steps 0-1)" in v.message
     replay = replay_ant_in_maze_world(problem, v.actions, v.states)
     assert replay.ok and replay.steps == v.steps and replay.max_deviation == 0.0
     assert replay.max_reach_m == pytest.approx(START_POSE_REACH_M, abs=1e-6)
-    assert replay.reach_past_disc[0] == 0
+    assert replay.reach_past_disc == [(0, 1)]  # the start pose, until the ankles bend (0.02 s)
 
 
 def test_ant_legs_within_their_limits_stay_inside_the_disc():
@@ -67,7 +72,7 @@ def test_ant_legs_within_their_limits_stay_inside_the_disc():
     v = validate_solution(problem, SWING)
     assert v.valid, v.message
     replay = replay_ant_in_maze_world(problem, v.actions, v.states)
-    assert 1.0 < replay.max_reach_m < ANT.torso_radius and replay.reach_past_disc is None
+    assert 1.0 < replay.max_reach_m < ANT.torso_radius and replay.reach_past_disc == []
     assert "past the" not in v.message and f"leg reach {replay.max_reach_m:.3f} m" in v.message
 
 
@@ -99,3 +104,14 @@ def test_ant_replay_reports_states_that_differ_from_the_open_floor():
     assert not replay.ok and replay.contact_step is None
     assert replay.max_deviation == pytest.approx(10 * REPLAY_STATE_TOL, rel=1e-3)
     assert "no wall contact, but max state deviation" in replay.message
+
+
+def test_replay_message_lists_where_a_leg_passes_the_disc():
+    def message(runs) -> str:
+        return MazeWorldReplay(90, None, None, float("nan"), 0.0, 1.23, runs, 1.2).message
+
+    assert message([]).endswith("leg reach 1.230 m")
+    runs = [(0, 1), (50, 50), (70, 72)]
+    assert message(runs).endswith("(past the 1.2 m torso disc at steps 0-1, 50, 70-72)")
+    assert message([(5, 5)]).endswith("at step 5)")
+    assert message([(t, t) for t in range(0, 12, 2)]).endswith("at steps 0, 2, 4, 6 and 2 more)")
