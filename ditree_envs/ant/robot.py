@@ -19,8 +19,11 @@ slightly cheaper). So an action sequence replays bit for bit in the env and in o
 
 Walls: ``AntRobot()`` simulates the ant on the open floor, ``AntRobot(maze)`` in the maze world
 of the env, walls included as MuJoCo boxes. The two agree bit for bit until the ant touches a
-wall, and it cannot touch one without the 1.2 m torso disc overlapping it first (within the joint
-limits no leg reaches more than 1.17 m from the torso centre), i.e. on every valid prefix. Walls
+wall. The legs stay within about 1.19 m of the torso centre after the first 0.1 s (1.211 m in the
+start pose, whose ankles lie outside their joint limits), against the 1.2 m torso disc that the
+collision check uses, so the margin is about a centimetre, less than MuJoCo's 0.02 m contact
+margin: the validator replays every ant solution in the maze world and rejects any wall contact
+(docs/ant.md, "Leg reach against the torso disc"). Walls
 cost a lot with the ant's RK4 integrator (one ``mj_step`` grows with the number of geoms: 1.7x
 slower on the 7x13 Race map, 2.5x on the 31x31 Huge map), so planners use the open-floor model
 and the maze-world model is there for checks that want physical walls.
