@@ -9,11 +9,9 @@ one place and stored with every result. Register a planner with :func:`register_
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -47,18 +45,6 @@ def resolve_robot_defaults(cfg: Any, defaults: dict[str, dict[str, Any]], robot:
 
 def _same(value: Any, default: Any) -> bool:
     return value is default or (type(value) is type(default) and value == default)
-
-
-def check_policy_params(name: str, checkpoint: str, euler_steps: int, **fractions: float) -> None:
-    """Errors a learned-sampler planner's parameters can be told apart by at construction, before
-    any trial runs: fractions outside [0, 1], no Euler step, a checkpoint path that is not a file."""
-    for key, value in fractions.items():
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0):
-            raise ValueError(f"{name}: {key} must be a number in [0, 1], got {value!r}")
-    if not isinstance(euler_steps, int) or euler_steps < 1:
-        raise ValueError(f"{name}: euler_steps must be an integer >= 1, got {euler_steps!r}")
-    if checkpoint and not Path(checkpoint).is_file():
-        raise ValueError(f"{name}: checkpoint {checkpoint!r} is not a file")
 
 
 def params_doc(cls: type) -> list[tuple[str, Any, str]]:

@@ -62,3 +62,13 @@ def check_params(cfg: Any, ranges: Ranges | None = None) -> None:
             want = (f"in [{lo:g}, {hi:g}]" if lo is not None and hi is not None
                     else f">= {lo:g}" if lo is not None else f"<= {hi:g}")
             raise ValueError(f"{f.name} must be {want}, got {value!r}")
+
+
+def check_file(cfg: Any, name: str) -> None:
+    """Raise a ValueError if the path in field ``name`` of ``cfg`` is set but is not a file (an
+    empty string means "the default")."""
+    from pathlib import Path
+
+    value = getattr(cfg, name)
+    if value and not Path(value).is_file():
+        raise ValueError(f"{name} {value!r} is not a file")

@@ -34,10 +34,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, check_policy_params, param, resolve_robot_defaults
+from .base import PlanResult, param, resolve_robot_defaults
+from .checks import Ranges, check_file
 from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
@@ -71,6 +73,14 @@ class DiTreeConfig(BackboneConfig):
                                          "(held 8 steps) instead of the policy")
     checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
 
+    RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "diffusion_goal_bias": (0.0, 1.0),
+                                "uniform_fraction": (0.0, 1.0), "edge_steps": (0, None),
+                                "execute_steps": (0, None), "euler_steps": (1, None)}
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_file(self, "checkpoint")
+
 
 class DiTree:
     """RRT backbone + :class:`planners.learning.sampler.FlowSampler`."""
@@ -80,13 +90,6 @@ class DiTree:
     def __init__(self, **params):
         params.setdefault("batch_size", 8)
         self.cfg = DiTreeConfig(**params)
-        c = self.cfg
-        check_policy_params("ditree", c.checkpoint, c.euler_steps, diffusion_goal_bias=c.diffusion_goal_bias,
-                            uniform_fraction=c.uniform_fraction)
-        for key in ("edge_steps", "execute_steps"):
-            if getattr(c, key) < 0:
-                raise ValueError(f"ditree: {key} must be >= 0 (0: the robot's default), "
-                                 f"got {getattr(c, key)}")
         self._backbones: dict[str, RRTBackbone] = {}
         self._load_s: dict[str, float] = {}
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -24,11 +25,11 @@ from .base import (
     Deadline,
     PhaseTimer,
     PlanResult,
-    check_policy_params,
     param,
     params_dict,
     resolve_robot_defaults,
 )
+from .checks import Ranges, check_file, check_params
 from .tree import finish_path
 
 #: What a tunable left at 0 means, per robot.
@@ -49,6 +50,13 @@ class DPConfig:
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
     checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
 
+    RANGES: ClassVar[Ranges] = {"execute_steps": (0, None), "max_steps": (0, None),
+                                "parallel_rollouts": (1, None), "euler_steps": (1, None)}
+
+    def __post_init__(self) -> None:
+        check_params(self, self.RANGES)
+        check_file(self, "checkpoint")
+
 
 class DP:
     """Repeated goal-conditioned policy rollouts from the start."""
@@ -57,10 +65,6 @@ class DP:
 
     def __init__(self, **params):
         self.cfg = DPConfig(**params)
-        if self.cfg.parallel_rollouts < 1 or self.cfg.execute_steps < 0 or self.cfg.max_steps < 0:
-            raise ValueError("parallel_rollouts must be >= 1, execute_steps and max_steps >= 0 "
-                             "(0: the robot's default)")
-        check_policy_params("dp", self.cfg.checkpoint, self.cfg.euler_steps)
         self._samplers: dict[str, object] = {}
         self._load_s: dict[str, float] = {}
 

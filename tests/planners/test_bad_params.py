@@ -48,6 +48,16 @@ BAD = [
     ("rrt-uniform", {"max_failures": -1}, r"max_failures must be >= 0, got -1"),
     ("rrt-uniform", {"hold": 0}, r"hold must be >= 1, got 0"),
     ("rrt-uniform", {"horizon": True}, r"horizon must be a whole number, got True"),
+    ("ditree", {"diffusion_goal_bias": 5}, r"diffusion_goal_bias must be in \[0, 1\], got 5"),
+    ("ditree", {"goal_bias": 5}, r"goal_bias must be in \[0, 1\], got 5"),
+    ("ditree", {"uniform_fraction": -0.5}, r"uniform_fraction must be in \[0, 1\], got -0.5"),
+    ("ditree", {"euler_steps": 0}, r"euler_steps must be >= 1, got 0"),
+    ("ditree", {"execute_steps": -8}, r"execute_steps must be >= 0, got -8"),
+    ("ditree", {"max_failures": -1}, r"max_failures must be >= 0, got -1"),
+    ("ditree", {"checkpoint": "/no/such.pt"}, r"checkpoint '/no/such.pt' is not a file"),
+    ("dp", {"parallel_rollouts": 0}, r"parallel_rollouts must be >= 1, got 0"),
+    ("dp", {"euler_steps": 1.5}, r"euler_steps must be a whole number, got 1.5"),
+    ("dp", {"checkpoint": "/no/such.pt"}, r"checkpoint '/no/such.pt' is not a file"),
 ]
 
 

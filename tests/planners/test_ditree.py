@@ -112,7 +112,7 @@ def test_uniform_fraction_sends_a_share_of_the_expansions_to_uniform_actions():
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
     for name in ("ditree", "dp"):  # refused when built, before any trial or plan
-        with pytest.raises(ValueError, match=f"{name}: checkpoint .*nope.pt' is not a file"):
+        with pytest.raises(ValueError, match="checkpoint '.*nope.pt' is not a file"):
             make_planner(name, checkpoint=str(tmp_path / "nope.pt"))
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"junk")
