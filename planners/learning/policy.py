@@ -169,7 +169,7 @@ class FlowPolicy:
             if key not in _WARNED:
                 _WARNED.add(key)
                 warnings.warn(f"policy {source}: {why}; loading the weights with torch instead (a few "
-                              f"seconds; export the graph with `ditree-train {robot or 'car'} --ship-from "
+                              f"seconds; write the graph with `ditree-train {robot or 'car'} --export "
                               f"{source}`)", RuntimeWarning, stacklevel=2)
         elif backend == "graph":
             raise CheckpointError("the graph backend needs a checkpoint file path, not a loaded Checkpoint")

@@ -434,11 +434,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ship-from", type=Path, metavar="CKPT", default=None,
                    help="no training: ship CKPT (with its inference graph) into the package; with the "
                         "shipped file itself, re-export its graph only")
+    p.add_argument("--export", type=Path, metavar="CKPT", default=None,
+                   help="no training: write CKPT's inference graph (CKPT with .onnx) beside it, so that "
+                        "planning with it needs no torch")
     p.add_argument("--force", action="store_true", help="let --ship / --ship-from replace the "
                    "checkpoint already shipped in the package")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     dst = shipped_path(args.robot)
+    if args.export is not None:
+        if not args.export.is_file():
+            p.exit(2, f"ditree-train: --export {args.export}: no such file\n")
+        out = export_graph(load_checkpoint(args.export, robot=args.robot), args.export)
+        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
+        return 0
     if args.ship_from is not None:
         src = args.ship_from
         if not src.is_file():

@@ -76,6 +76,10 @@ def test_stale_or_missing_graph_falls_back_to_torch_and_says_so_once(tmp_path, m
     graph_mod.graph_path(path).unlink()
     with pytest.raises(CheckpointError, match="no inference graph"):
         FlowPolicy.from_checkpoint(path, robot="car", backend="graph")
+    from planners.learning import train  # the warning's advice works: --export writes a current graph
+
+    assert train.main(["car", "--export", str(path)]) == 0
+    assert FlowPolicy.from_checkpoint(path, robot="car", backend="graph").backend == "graph"
 
 
 def test_graph_refuses_a_wrong_robot_and_bad_metadata(tmp_path):
