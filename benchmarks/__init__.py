@@ -5,3 +5,7 @@ is the same run from Python. Results go to one append-only ``results.csv`` per o
 (:mod:`benchmarks.store`), every returned solution is re-simulated by :mod:`benchmarks.validate`,
 and :mod:`benchmarks.report` turns a folder into the paper's table, curves and an HTML page.
 """
+
+from .analysis import load_results
+
+__all__ = ["load_results"]
