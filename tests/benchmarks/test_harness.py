@@ -21,13 +21,13 @@ from benchmarks.cli import main
 from benchmarks.runner import (
     BenchConfig,
     TrialSpec,
-    _result_payload,
     finish_trial,
     make_problem,
     run_benchmark,
     trial_seed,
 )
 from benchmarks.store import COLUMNS, read_results
+from benchmarks.trial_process import _result_payload
 from benchmarks.validate import validate_solution
 from ditree_envs.scenarios import get_scenario, read_scenario_file
 from planners.base import PlanResult, register_planner
