@@ -98,7 +98,8 @@ class DP:
         rollouts, calls, winner = R, 0, None
         while not deadline.expired():
             with timer("sampling"):
-                actions = sampler.sample(problem, states, np.tile(problem.goal, (R, 1)), prev, rng)
+                actions = sampler.sample(problem, states, np.tile(problem.goal, (R, 1)), rng=rng,
+                                         prev_actions=prev)
             calls += 1
             with timer("propagation"):
                 traj = problem.propagate(states, actions)

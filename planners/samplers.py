@@ -37,7 +37,7 @@ class UniformSampler:
         if self.min_steps is not None and not 1 <= self.min_steps <= self.horizon:
             raise ValueError("min_steps must be in [1, horizon]")
 
-    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray,
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                rng: np.random.Generator, context=None):
         K = len(states)
         pieces = -(-self.horizon // self.hold)
@@ -67,18 +67,18 @@ class MixtureSampler:
         if not 0.0 <= self.fraction <= 1.0:
             raise ValueError(f"mixture fraction must be in [0, 1], got {self.fraction}")
 
-    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray,
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                rng: np.random.Generator, context=None):
         K = len(states)
         use_second = rng.random(K) < self.fraction
         if not use_second.any():
-            return self.first.sample(problem, states, targets, rng, context)
+            return self.first.sample(problem, states, targets, rng=rng, context=context)
         if use_second.all():
-            return self.second.sample(problem, states, targets, rng, context)
-        a = self.first.sample(problem, states[~use_second], targets[~use_second], rng,
-                              _subset(context, ~use_second))
-        b = self.second.sample(problem, states[use_second], targets[use_second], rng,
-                               _subset(context, use_second))
+            return self.second.sample(problem, states, targets, rng=rng, context=context)
+        a = self.first.sample(problem, states[~use_second], targets[~use_second], rng=rng,
+                              context=_subset(context, ~use_second))
+        b = self.second.sample(problem, states[use_second], targets[use_second], rng=rng,
+                               context=_subset(context, use_second))
         out = np.empty((K,) + a.shape[1:])
         out[~use_second] = a
         out[use_second] = b

@@ -155,9 +155,12 @@ class SampleContext:
 class ActionSampler(Protocol):
     """Proposes action sequences for tree expansions."""
 
-    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray,
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                rng: np.random.Generator, context: SampleContext | None = None):
         """``states[K, n]`` to expand towards ``targets[K, n]`` -> ``actions[K, T, m]``.
+
+        ``rng`` and ``context`` are keyword-only: the tree calls ``sample(problem, states,
+        targets, rng=rng, context=context)``.
 
         May instead return ``(actions[K, T, m], lengths[K])`` to give each row its own edge
         length (the first ``lengths[k]`` steps of row ``k`` are used).
@@ -329,7 +332,8 @@ class RRTBackbone:
                 nodes = self.select(self.features(targets))
             starts = tree.states[nodes]
             with timer("sampling"):
-                out = self.sampler.sample(problem, starts, targets, rng, SampleContext(tree, nodes, deadline))
+                out = self.sampler.sample(problem, starts, targets, rng=rng,
+                                          context=SampleContext(tree, nodes, deadline))
             actions, lengths = out if isinstance(out, tuple) else (out, None)
             actions = np.asarray(actions, dtype=np.float64)
             T = actions.shape[1]

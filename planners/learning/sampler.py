@@ -98,25 +98,16 @@ class FlowSampler:
         return {"local_map": local_map, "robot_obs": self._features.robot_obs(states),
                 "prev_action": prev_actions, "rel_goal": rel_goal}
 
-    def sample(self, problem, states: np.ndarray, targets: np.ndarray, *args: Any,
-               prev_actions: np.ndarray | None = None, rng: np.random.Generator | None = None,
-               context: Any = None) -> np.ndarray:
+    def sample(self, problem, states: np.ndarray, targets: np.ndarray, *,
+               rng: np.random.Generator | None = None, context: Any = None,
+               prev_actions: np.ndarray | None = None) -> np.ndarray:
         """``states[K, n], targets[K, 2 or n] -> actions[K, edge_steps, m]`` (physical, clipped).
 
-        Accepts both ``sample(problem, states, targets_xy, prev_actions, rng)`` and the tree's
-        ``sample(problem, states, targets, rng, context)``: extra positional arguments are told
-        apart by type (a numpy Generator is the rng, an array the previous actions, anything with
-        ``tree`` and ``nodes`` the tree's SampleContext). Targets may be positions or full states.
-        Without ``prev_actions`` the last action of each node's incoming edge is read from the
-        context's tree (zeros at the root, as in training).
+        The tree's sampler protocol, plus ``prev_actions``: targets may be positions or full
+        states; ``rng`` draws the noise and the goal-bias rows (a fresh generator if None); the
+        previous action of each row is ``prev_actions`` when given, else the last action of each
+        node's incoming edge in ``context``'s tree (zeros at the root, as in training), else zeros.
         """
-        for a in args:
-            if isinstance(a, np.random.Generator):
-                rng = a
-            elif hasattr(a, "tree") and hasattr(a, "nodes"):
-                context = a
-            elif a is not None:
-                prev_actions = a
         rng = rng if rng is not None else np.random.default_rng()
         states = np.asarray(states, dtype=np.float64).reshape(-1, problem.state_dim)
         K = len(states)

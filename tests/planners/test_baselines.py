@@ -167,12 +167,12 @@ class _ShortRandomSampler:
         self.inner = UniformSampler(horizon=32, hold=8)
         self.calls = 0
 
-    def sample(self, problem, states, targets, rng, context=None):
+    def sample(self, problem, states, targets, *, rng, context=None):
         assert context is not None and len(context.nodes) == len(states)
         np.testing.assert_array_equal(context.tree.states[context.nodes], states)
         assert targets.shape == states.shape
         self.calls += 1
-        return self.inner.sample(problem, states, targets, rng), rng.integers(4, 33, len(states))
+        return self.inner.sample(problem, states, targets, rng=rng), rng.integers(4, 33, len(states))
 
 
 @pytest.mark.parametrize("keep_prefix", [False, True])
@@ -189,11 +189,11 @@ def test_backbone_with_custom_sampler(tiny, keep_prefix):
 def test_uniform_sampler_shapes_and_hold(tiny):
     rng = np.random.default_rng(0)
     s = np.tile(tiny.start, (5, 1))
-    a = UniformSampler(horizon=10, hold=4).sample(tiny, s, s, rng)
+    a = UniformSampler(horizon=10, hold=4).sample(tiny, s, s, rng=rng)
     assert a.shape == (5, 10, 2)
     assert (a[:, 0] == a[:, 3]).all() and (a[:, 4] == a[:, 7]).all() and (a[:, 8] == a[:, 9]).all()
     assert (a >= tiny.action_low).all() and (a <= tiny.action_high).all()
-    a, n = UniformSampler(horizon=10, hold=10, min_steps=3).sample(tiny, s, s, rng)
+    a, n = UniformSampler(horizon=10, hold=10, min_steps=3).sample(tiny, s, s, rng=rng)
     assert a.shape == (5, 10, 2) and ((n >= 3) & (n <= 10)).all()
 
 

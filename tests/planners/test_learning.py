@@ -351,15 +351,17 @@ def test_sampler_shapes_bounds_and_seeding(trained):
     states = problem.sample_states(rng, K)
     targets = problem.sample_positions(rng, K)
     prev = rng.uniform(problem.action_low, problem.action_high, (K, 2))
-    a = sampler.sample(problem, states, targets, prev, np.random.default_rng(5))
+    a = sampler.sample(problem, states, targets, rng=np.random.default_rng(5), prev_actions=prev)
     assert a.shape == (K, 64, 2) and np.isfinite(a).all()
     assert (a >= problem.action_low).all() and (a <= problem.action_high).all()
-    b = sampler.sample(problem, states, targets, prev, np.random.default_rng(5))
+    b = sampler.sample(problem, states, targets, rng=np.random.default_rng(5), prev_actions=prev)
     np.testing.assert_array_equal(a, b)
-    c = sampler.sample(problem, states, targets, np.random.default_rng(5))  # the tree's argument order
-    d = sampler.sample(problem, states, targets, rng=np.random.default_rng(5))
+    c = sampler.sample(problem, states, targets, rng=np.random.default_rng(5))
+    d = sampler.sample(problem, states, targets, rng=np.random.default_rng(5), prev_actions=np.zeros((K, 2)))
     assert c.shape == (K, 64, 2)
-    np.testing.assert_array_equal(c, d)
+    np.testing.assert_array_equal(c, d)  # no previous actions and no tree: zeros, as at the root
+    with pytest.raises(TypeError):
+        sampler.sample(problem, states, targets, np.random.default_rng(5))  # rng is keyword-only
     one = sampler.sample(problem, problem.start[None], problem.goal, rng=np.random.default_rng(1))
     assert one.shape == (1, 64, 2)
     obs = sampler.observations(problem, states, targets, prev)
@@ -394,9 +396,9 @@ def test_sampler_closed_loop_matches_policy_calls(trained):
 
     open_loop = FlowSampler(policy, goal_bias=0.0, execute_steps=64)
     s3 = np.repeat(problem.start[None], 3, 0)
-    with_ctx = open_loop.sample(problem, s3, problem.goal, np.random.default_rng(4), Context())
-    explicit = open_loop.sample(problem, s3, problem.goal, np.array([[0, 0], [2.0, -0.5], [0, 0]]),
-                                np.random.default_rng(4))
+    with_ctx = open_loop.sample(problem, s3, problem.goal, rng=np.random.default_rng(4), context=Context())
+    explicit = open_loop.sample(problem, s3, problem.goal, rng=np.random.default_rng(4),
+                                prev_actions=np.array([[0, 0], [2.0, -0.5], [0, 0]]))
     np.testing.assert_array_equal(with_ctx, explicit)
     with pytest.raises(ValueError, match="execute_steps"):
         FlowSampler(policy, execute_steps=7)

@@ -24,7 +24,7 @@ class _Recorder:
         self.rows: list[np.ndarray] = []
         self.nodes: list[np.ndarray] = []
 
-    def sample(self, problem, states, targets, rng, context=None):
+    def sample(self, problem, states, targets, *, rng, context=None):
         np.testing.assert_array_equal(targets[:, 0], states[:, 0])  # states and targets stay paired
         self.rows.append(states[:, 0].copy())
         if context is not None:
@@ -54,7 +54,7 @@ def test_a_fraction_of_the_rows_goes_to_the_second_sampler(problem):
     states = _rows(K)
     context = SampleContext(tree=None, nodes=np.arange(K) + 100, deadline=Deadline(60.0))
     out = MixtureSampler(first, second, 0.25).sample(problem, states, states.copy(),
-                                                     np.random.default_rng(0), context)
+                                                     rng=np.random.default_rng(0), context=context)
     assert out.shape == (K, HORIZON, 2)
     from_second = out[:, 0, 0] == 1.0
     assert 0.22 < from_second.mean() < 0.28
@@ -71,7 +71,7 @@ def test_the_split_is_seeded(problem):
 
     def split(seed: int) -> np.ndarray:
         out = MixtureSampler(_Recorder(0.0), _Recorder(1.0), 0.5).sample(
-            problem, states, states, np.random.default_rng(seed))
+            problem, states, states, rng=np.random.default_rng(seed))
         return out[:, 0, 0]
 
     np.testing.assert_array_equal(split(3), split(3))
@@ -83,7 +83,7 @@ def test_fraction_zero_and_one_use_one_sampler(problem, fraction, calls):
     first, second = _Recorder(0.0), _Recorder(1.0)
     states = _rows(50)
     out = MixtureSampler(first, second, fraction).sample(problem, states, states,
-                                                         np.random.default_rng(0))
+                                                         rng=np.random.default_rng(0))
     assert (len(first.rows), len(second.rows)) == calls
     assert (out[:, :, 0] == fraction).all()
 
