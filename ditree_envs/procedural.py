@@ -567,3 +567,67 @@ def write_batch(out: str | os.PathLike, maps: Sequence[tuple[Maze, MapSpec]],
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+# --- per-reset problems for the procedural envs -------------------------------------------
+#: The keys ``reset(options=...)`` of a procedural env takes.
+ENV_OPTION_KEYS = frozenset({"family", "size", "density", "min_distance"})
+
+
+class ProceduralProblems:
+    """Draws a new map and a scenario on it from an env's ``np_random`` at each reset.
+
+    Args:
+        robot: ``"car"`` or ``"ant"``: whose footprint the start and goal must fit.
+        families: the families a reset draws from, uniformly, when ``options`` names none.
+        sides: (smallest, largest) side in cells drawn when ``options`` gives no size; the
+            largest also bounds any size an option asks for (the observation space covers it).
+        density, min_distance: defaults for the options of the same names (None: drawn per map,
+            and a quarter of the map's perimeter).
+    """
+
+    def __init__(self, robot: str, families: Sequence[str] = FAMILIES,
+                 sides: tuple[int, int] = DEFAULT_SIDES, density: float | None = None,
+                 min_distance: int | None = None):
+        self.robot = get_robot(robot)
+        self.families = tuple(check_family(f) for f in families)
+        if not self.families:
+            raise GenerationError(f"give at least one family; families: {', '.join(FAMILIES)}")
+        lo, hi = (int(v) for v in sides)
+        for f in self.families:
+            check_size(f, (hi, hi))
+        if lo > hi:
+            raise GenerationError(f"sides must be (smallest, largest), got {sides!r}")
+        self.sides = (lo, hi)
+        self.density = check_density(density)
+        self.min_distance = min_distance
+
+    def bounding_maze(self) -> Maze:
+        """A walled map of the largest size: the extent an env's observation space must cover."""
+        hi = self.sides[1]
+        return Maze(_walled(hi, hi), self.robot.cell_size, "procedural")
+
+    def draw(self, rng: np.random.Generator, options: dict | None = None) -> tuple[Maze, ScenarioRow]:
+        """A map (at the robot's cell size) and one scenario on it, from ``rng`` and ``options``
+        (``family``, ``size`` as ``(width, height)`` or ``"WxH"``, ``density``, ``min_distance``)."""
+        options = dict(options or {})
+        unknown = set(options) - ENV_OPTION_KEYS
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {sorted(ENV_OPTION_KEYS)}")
+        family = options.get("family")
+        if family is None:
+            family = self.families[int(rng.integers(len(self.families)))]
+        check_family(family)
+        size = parse_size(options.get("size"))
+        hi = self.sides[1]
+        if size is None:
+            lo = min(max(self.sides[0], MIN_SIDE[family]), hi)
+            size = (int(rng.integers(lo, hi + 1)), int(rng.integers(lo, hi + 1)))
+        elif max(size) > hi:
+            raise GenerationError(f"size {size[0]}x{size[1]} is larger than this env's largest side {hi} "
+                                  f"(make it with sides=(..., {max(size)}))")
+        density = options.get("density", self.density)
+        min_distance = options.get("min_distance", self.min_distance)
+        seed = int(rng.integers(2**32))
+        maze, _ = generate_map(family, seed, 0, size, density, self.robot.cell_size)
+        return maze, draw_scenario(maze, self.robot, rng, min_distance)

@@ -23,6 +23,7 @@ from gymnasium import spaces
 
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
+from ..procedural import FAMILIES, ProceduralProblems
 from ..render import GOAL, ROBOT, TopDown
 from ..reset import check_steppable, resolve_problem, resolve_reset
 from .robot import (
@@ -94,14 +95,7 @@ class AntMazeEnv(gym.Env):
         self.maze = maze
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
-        gr_ant_maze = import_gymnasium_robotics("envs.maze.ant_maze_v5")
-        self._inner = gr_ant_maze.AntMazeEnv(
-            maze_map=maze.grid.tolist(), continuing_task=False, reset_target=False,
-            include_cfrc_ext_in_observation=False)
-        self._inner.position_noise_range = 0.0  # exact start and goal (not a constructor kwarg)
-        configure_model(self._inner.model)  # Markov in the 29-D state, as the planners' model
-        with contextlib.suppress(OSError):  # the model is loaded; gymnasium-robotics leaves the file
-            os.remove(self._inner.tmp_xml_file_path)
+        self._build_world()
         inner_obs = self._inner.observation_space
         n = ANT.local_map_size
         self.observation_space = spaces.Dict({
@@ -127,6 +121,18 @@ class AntMazeEnv(gym.Env):
         self._camera = None
         self._gl_failed = False
         self._wall_robot: AntRobot | None = None
+
+    def _build_world(self) -> None:
+        """(Re)build gymnasium-robotics' maze world for ``self.maze``; a procedural env calls it
+        again for each new map."""
+        gr_ant_maze = import_gymnasium_robotics("envs.maze.ant_maze_v5")
+        self._inner = gr_ant_maze.AntMazeEnv(
+            maze_map=self.maze.grid.tolist(), continuing_task=False, reset_target=False,
+            include_cfrc_ext_in_observation=False)
+        self._inner.position_noise_range = 0.0  # exact start and goal (not a constructor kwarg)
+        configure_model(self._inner.model)  # Markov in the 29-D state, as the planners' model
+        with contextlib.suppress(OSError):  # the model is loaded; gymnasium-robotics leaves the file
+            os.remove(self._inner.tmp_xml_file_path)
 
     # --- MuJoCo handles ---------------------------------------------------------------------
     @property
@@ -292,3 +298,38 @@ class AntMazeEnv(gym.Env):
         self._renderer.update_scene(self.data, camera=self._camera)
         return self._renderer.render()
 
+
+
+class ProceduralAntMazeEnv(AntMazeEnv):
+    """AntMaze on a new generated map at every reset (:mod:`ditree_envs.procedural`); the
+    maze world is rebuilt for each map (about 10 ms on a 31 x 31 map).
+
+    ``reset(seed=s)`` draws the same map and scenario for the same ``s``; ``reset()`` without a
+    seed draws the next one from the env's generator. ``reset(options=...)`` takes ``family``,
+    ``size`` (``(width, height)`` or ``"WxH"``), ``density`` and ``min_distance``. The start
+    heading is the scenario's (drawn uniformly), not the fixed 0 of the built-in ant scenarios.
+
+    Args:
+        families, sides, density, min_distance: see :class:`~ditree_envs.procedural.ProceduralProblems`.
+        render_mode, width, height: as for :class:`AntMazeEnv`.
+    """
+
+    def __init__(self, families=FAMILIES, sides=(12, 31), density: float | None = None,
+                 min_distance: int | None = None, render_mode: str | None = None,
+                 width: int = 640, height: int = 480):
+        self.problems = ProceduralProblems("ant", families, sides, density, min_distance)
+        super().__init__(maze_map=self.problems.bounding_maze().grid, render_mode=render_mode,
+                         width=width, height=height)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        gym.Env.reset(self, seed=seed)
+        self.maze, row = self.problems.draw(self.np_random, options)
+        self.scenario_name = row.scenario_name
+        if self._renderer is not None:
+            self._renderer.close()
+        self._renderer = self._camera = self._drawer = self._wall_robot = None
+        self._inner.close()
+        self._build_world()
+        self._state_size = mujoco.mj_stateSize(self.model, _INTEGRATION)
+        return super().reset(options={"start_cell": row.start_cell, "goal_cell": row.goal_cell,
+                                      "start_heading_deg": row.start_deg})

@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
+from ..procedural import FAMILIES, ProceduralProblems
 from ..render import GOAL, ROBOT, TopDown
 from ..reset import check_steppable, resolve_problem, resolve_reset
 from . import dynamics
@@ -140,3 +141,29 @@ class CarMazeEnv(gym.Env):
     def _info(self, success: bool = False, collided: bool = False) -> dict[str, Any]:
         return {"success": success, "collision": collided,
                 "distance_to_goal": float(np.hypot(*(self._state[:2] - self._goal)))}
+
+
+class ProceduralCarMazeEnv(CarMazeEnv):
+    """CarMaze on a new generated map at every reset (:mod:`ditree_envs.procedural`).
+
+    ``reset(seed=s)`` draws the same map and scenario for the same ``s``; ``reset()`` without a
+    seed draws the next one from the env's generator. ``reset(options=...)`` takes ``family``,
+    ``size`` (``(width, height)`` or ``"WxH"``), ``density`` and ``min_distance``.
+
+    Args:
+        families, sides, density, min_distance: see :class:`~ditree_envs.procedural.ProceduralProblems`.
+        render_mode: as for :class:`CarMazeEnv`.
+    """
+
+    def __init__(self, families=FAMILIES, sides=(12, 31), density: float | None = None,
+                 min_distance: int | None = None, render_mode: str | None = None):
+        self.problems = ProceduralProblems("car", families, sides, density, min_distance)
+        super().__init__(maze_map=self.problems.bounding_maze().grid, render_mode=render_mode)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        gym.Env.reset(self, seed=seed)
+        self.maze, row = self.problems.draw(self.np_random, options)
+        self.scenario_name = row.scenario_name
+        self._drawer = None
+        return super().reset(options={"start_cell": row.start_cell, "goal_cell": row.goal_cell,
+                                      "start_heading_deg": row.start_deg})

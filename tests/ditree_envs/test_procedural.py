@@ -174,3 +174,64 @@ def test_write_refuses_an_existing_folder_and_leaves_no_partial_output(tmp_path,
     with pytest.raises(KeyboardInterrupt):
         write_batch(tmp_path / "gen", maps, rows)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["full"]
+
+
+# --- the procedural envs ------------------------------------------------------------------
+PROCEDURAL_IDS = ["CarMaze-Procedural-v0", "AntMaze-Procedural-v0"]
+
+
+def _make(env_id):
+    if env_id.startswith("Ant"):
+        pytest.importorskip("mujoco")
+        pytest.importorskip("gymnasium_robotics")
+    import gymnasium as gym
+
+    return gym.make(env_id)
+
+
+@pytest.mark.parametrize("env_id", PROCEDURAL_IDS)
+def test_procedural_env_same_seed_same_map(env_id):
+    env = _make(env_id)
+    u = env.unwrapped
+    obs_a, _ = env.reset(seed=5)
+    grid_a, problem_a = u.maze.grid.copy(), u.planning_problem()
+    env.reset(seed=6)
+    grid_b = u.maze.grid.copy()
+    env.reset()  # no seed: the next map from the env's generator
+    obs_c, _ = env.reset(seed=5)
+    np.testing.assert_array_equal(u.maze.grid, grid_a)
+    np.testing.assert_array_equal(u.planning_problem().start, problem_a.start)
+    np.testing.assert_array_equal(u.planning_problem().goal, problem_a.goal)
+    assert grid_a.shape != grid_b.shape or not np.array_equal(grid_a, grid_b)
+    assert _flood_one_region(grid_a)
+    assert not u.planning_problem().robot.in_collision(u.maze, problem_a.start[None])[0]
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", PROCEDURAL_IDS)
+def test_procedural_env_options_choose_family_and_size(env_id):
+    env = _make(env_id)
+    u = env.unwrapped
+    for family in FAMILIES:
+        env.reset(seed=1, options={"family": family, "size": "18x13"})
+        assert u.maze.shape == (13, 18) and u.scenario_name.startswith(f"{family}-")
+        assert u.planning_problem().name == u.scenario_name
+        _, _, term, trunc, info = env.step(env.action_space.sample())
+        assert "success" in info
+    with pytest.raises(GenerationError, match="unknown map family 'cave'"):
+        env.reset(options={"family": "cave"})
+    with pytest.raises(GenerationError, match="larger than this env's largest side"):
+        env.reset(options={"size": (40, 12)})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"start_cell": (1, 1)})
+    env.close()
+
+
+def test_procedural_env_constructor_checks_families():
+    import gymnasium as gym
+
+    with pytest.raises(GenerationError, match="unknown map family 'lake'"):
+        gym.make("CarMaze-Procedural-v0", families=["maze", "lake"])
+    env = gym.make("CarMaze-Procedural-v0", families=["forest"], sides=(12, 14), density=0.1)
+    env.reset(seed=0)
+    assert env.unwrapped.scenario_name.startswith("forest-") and max(env.unwrapped.maze.shape) <= 14
