@@ -570,6 +570,9 @@ def write_batch(out: str | os.PathLike, maps: Sequence[tuple[Maze, MapSpec]],
 
 
 # --- per-reset problems for the procedural envs -------------------------------------------
+#: The map seeds the procedural envs draw from, [low, high): above every seed range that
+#: docs/procedural.md gives to batches, so an env never redraws a suite's or a split's map.
+ENV_SEEDS = (2**32, 2**33)
 #: The keys ``reset(options=...)`` of a procedural env takes.
 ENV_OPTION_KEYS = frozenset({"family", "size", "density", "min_distance"})
 
@@ -628,6 +631,6 @@ class ProceduralProblems:
                                   f"(make it with sides=(..., {max(size)}))")
         density = options.get("density", self.density)
         min_distance = options.get("min_distance", self.min_distance)
-        seed = int(rng.integers(2**32))
+        seed = int(rng.integers(ENV_SEEDS[0], ENV_SEEDS[1]))
         maze, _ = generate_map(family, seed, 0, size, density, self.robot.cell_size)
         return maze, draw_scenario(maze, self.robot, rng, min_distance)
