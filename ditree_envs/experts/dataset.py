@@ -37,6 +37,7 @@ from ..scenarios import TRAIN_MAP
 from .car_expert import CarEpisode
 
 DEFAULT_CAR_DATASET_ID = "ditree/carmaze-train-expert-v0"
+DEFAULT_ANT_DATASET_ID = "ditree/antmaze-train-expert-v0"
 _ID_RE = re.compile(r"^(?:[-\w]+/)*[-\w]+-v\d+$")
 _TMP_PREFIX = ".ditree-tmp-"
 _TRASH_PREFIX = ".ditree-trash-"
@@ -80,21 +81,33 @@ def dataset_dir(dataset_id: str) -> Path:
     return datasets_root() / dataset_id
 
 
-def default_car_dataset_id(map_name: str) -> str:
-    """``ditree/carmaze-train-expert-v0`` on the training maze, ``ditree/carmaze-<map>-expert-v0`` else."""
+def default_dataset_id(robot: str, map_name: str) -> str:
+    """``ditree/<robot>maze-train-expert-v0`` on the training maze,
+    ``ditree/<robot>maze-<map>-expert-v0`` on another map."""
     if map_name == TRAIN_MAP:
-        return DEFAULT_CAR_DATASET_ID
+        return f"ditree/{robot}maze-train-expert-v0"
     slug = re.sub(r"[^\w-]+", "_", Path(map_name).stem).strip("_").lower() or "custom"
-    return f"ditree/carmaze-{slug}-expert-v0"
+    return f"ditree/{robot}maze-{slug}-expert-v0"
 
 
-def car_env_spec(map_name: str) -> gym.envs.registration.EnvSpec:
-    """The spec ``recover_environment()`` rebuilds: ``CarMaze-Train-v0`` or ``CarMaze-v0`` on the map."""
+def default_car_dataset_id(map_name: str) -> str:
+    """The car's :func:`default_dataset_id` (:data:`DEFAULT_CAR_DATASET_ID` on the training maze)."""
+    return default_dataset_id("car", map_name)
+
+
+def env_spec(env_name: str, map_name: str) -> gym.envs.registration.EnvSpec:
+    """The spec ``recover_environment()`` rebuilds: ``<env_name>-Train-v0`` on the training maze,
+    ``<env_name>-v0`` on the map else (``env_name`` is ``CarMaze`` or ``AntMaze``)."""
     import ditree_envs  # noqa: F401  (registers the ids)
 
     if map_name == TRAIN_MAP:
-        return gym.spec("CarMaze-Train-v0")
-    return dataclasses.replace(gym.spec("CarMaze-v0"), kwargs={"maze_map": map_name})
+        return gym.spec(f"{env_name}-Train-v0")
+    return dataclasses.replace(gym.spec(f"{env_name}-v0"), kwargs={"maze_map": map_name})
+
+
+def car_env_spec(map_name: str) -> gym.envs.registration.EnvSpec:
+    """The car's :func:`env_spec`: ``CarMaze-Train-v0`` or ``CarMaze-v0`` on the map."""
+    return env_spec("CarMaze", map_name)
 
 
 # --- episodes --------------------------------------------------------------------------------
