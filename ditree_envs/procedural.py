@@ -510,6 +510,9 @@ def generate_batch(families: Sequence[str], count: int, seed: int, size=None, de
     one scenario each; the scenario of map ``i`` is drawn from the map's own generator."""
     if int(count) < 1:
         raise GenerationError(f"count must be at least 1, got {count}")
+    if not 0 <= int(seed) < ENV_SEEDS[0]:
+        raise GenerationError(f"a batch seed must be in [0, 2^32) (the procedural envs draw above), "
+                              f"got {seed}")
     if not families:
         raise GenerationError(f"give at least one family; families: {', '.join(FAMILIES)}")
     for f in families:

@@ -74,14 +74,17 @@ def contact_sheet(scenario_file: str | Path, png: str | Path, limit: int = 48, c
         h, w = maze.shape
         ax.imshow(maze.grid, cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest")
         (sr, scol), (gr, gc) = sc.start_cell, sc.goal_cell
+        cell_pt = 1.8 * 72 / max(h, w)  # points per cell: markers scale with the map
         rad = np.radians(sc.start_heading_deg)
-        ax.plot(scol, sr, "o", color="tab:blue", ms=4)
-        ax.arrow(scol, sr, 1.2 * np.cos(rad), -1.2 * np.sin(rad), color="tab:blue", width=0.15,
-                 head_width=0.6, length_includes_head=True)
-        ax.plot(gc, gr, "*", color="tab:red", ms=8)
+        ax.plot(scol, sr, "o", color="tab:blue", ms=0.8 * cell_pt)
+        ax.annotate("", xy=(scol + 2.5 * np.cos(rad), sr - 2.5 * np.sin(rad)), xytext=(scol, sr),
+                    arrowprops={"arrowstyle": "-|>", "color": "tab:blue", "lw": 1.2,
+                                "mutation_scale": max(4.0, cell_pt)})
+        ax.plot(gc, gr, "*", color="tab:red", ms=1.2 * cell_pt)
         ax.set_title(f"{sc.name}\n{w}x{h}", fontsize=6)
+    fig.suptitle("blue dot and arrow: start and its heading; red star: goal", fontsize=7, y=0.995)
     fig.tight_layout(pad=0.3)
-    fig.savefig(png, dpi=80)
+    fig.savefig(png, dpi=100)
     plt.close(fig)
     return len(table)
 

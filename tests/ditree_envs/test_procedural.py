@@ -150,6 +150,7 @@ def test_scenario_cells_exclude_cells_the_footprint_does_not_fit():
     (dict(families=["rooms"], count=1, seed=0, size=(6, 20)), "too small for family 'rooms'"),
     (dict(families=["maze"], count=1, seed=0, size=(5, 5), min_distance=20), "too small for the car"),
     (dict(families=["maze"], count=0, seed=0), "count must be at least 1"),
+    (dict(families=["maze"], count=1, seed=2**32), "a batch seed must be in [0, 2^32)"),
     (dict(families=["maze"], count=1, seed=0, size="20by20"), "WIDTHxHEIGHT"),
     (dict(families=["maze"], count=1, seed=0, robot="boat"), "unknown robot 'boat'"),
 ])
