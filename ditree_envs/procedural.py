@@ -592,11 +592,11 @@ class ProceduralProblems:
             and a quarter of the map's perimeter).
     """
 
-    def __init__(self, robot: str, families: Sequence[str] = FAMILIES,
+    def __init__(self, robot: str, families: Sequence[str] | None = None,
                  sides: tuple[int, int] = DEFAULT_SIDES, density: float | None = None,
                  min_distance: int | None = None):
         self.robot = get_robot(robot)
-        self.families = tuple(check_family(f) for f in families)
+        self.families = tuple(check_family(f) for f in (FAMILIES if families is None else families))
         if not self.families:
             raise GenerationError(f"give at least one family; families: {', '.join(FAMILIES)}")
         lo, hi = (int(v) for v in sides)

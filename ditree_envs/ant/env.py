@@ -23,7 +23,6 @@ from gymnasium import spaces
 
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
-from ..procedural import FAMILIES, ProceduralProblems
 from ..render import GOAL, ROBOT, TopDown
 from ..reset import check_steppable, resolve_problem, resolve_reset
 from .robot import (
@@ -310,13 +309,17 @@ class ProceduralAntMazeEnv(AntMazeEnv):
     heading is the scenario's (drawn uniformly), not the fixed 0 of the built-in ant scenarios.
 
     Args:
-        families, sides, density, min_distance: see :class:`~ditree_envs.procedural.ProceduralProblems`.
+        families, sides, density, min_distance: see :class:`~ditree_envs.procedural.ProceduralProblems`
+            (``families=None``: all of them).
         render_mode, width, height: as for :class:`AntMazeEnv`.
     """
 
-    def __init__(self, families=FAMILIES, sides=(12, 31), density: float | None = None,
+    def __init__(self, families=None, sides=(12, 31), density: float | None = None,
                  min_distance: int | None = None, render_mode: str | None = None,
                  width: int = 640, height: int = 480):
+        # imported here: the fixed-map envs' import (part of the cold clock) stays without scipy.ndimage
+        from ..procedural import ProceduralProblems
+
         self.problems = ProceduralProblems("ant", families, sides, density, min_distance)
         super().__init__(maze_map=self.problems.bounding_maze().grid, render_mode=render_mode,
                          width=width, height=height)

@@ -14,7 +14,6 @@ from gymnasium import spaces
 
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
-from ..procedural import FAMILIES, ProceduralProblems
 from ..render import GOAL, ROBOT, TopDown
 from ..reset import check_steppable, resolve_problem, resolve_reset
 from . import dynamics
@@ -151,12 +150,16 @@ class ProceduralCarMazeEnv(CarMazeEnv):
     ``size`` (``(width, height)`` or ``"WxH"``), ``density`` and ``min_distance``.
 
     Args:
-        families, sides, density, min_distance: see :class:`~ditree_envs.procedural.ProceduralProblems`.
+        families, sides, density, min_distance: see :class:`~ditree_envs.procedural.ProceduralProblems`
+            (``families=None``: all of them).
         render_mode: as for :class:`CarMazeEnv`.
     """
 
-    def __init__(self, families=FAMILIES, sides=(12, 31), density: float | None = None,
+    def __init__(self, families=None, sides=(12, 31), density: float | None = None,
                  min_distance: int | None = None, render_mode: str | None = None):
+        # imported here: the fixed-map envs' import (part of the cold clock) stays without scipy.ndimage
+        from ..procedural import ProceduralProblems
+
         self.problems = ProceduralProblems("car", families, sides, density, min_distance)
         super().__init__(maze_map=self.problems.bounding_maze().grid, render_mode=render_mode)
 
