@@ -125,7 +125,8 @@ def _maze(rng: np.random.Generator, h: int, w: int, density: float,
           corridor: int | None = None) -> np.ndarray:
     """A maze of units ``corridor`` cells wide with 1-cell walls, by a randomised depth-first
     search (a perfect maze), then braided: each dead end is opened into a neighbour with
-    probability ``1 - density``. The units are centred; leftover cells thicken the border."""
+    probability ``1 - density``. Cells left over widen some corridors by one (to at most 3)
+    or else thicken the border (:func:`_unit_spans`)."""
     fits = [c for c in (1, 2, 3) if (w - 1) // (c + 1) >= 2 and (h - 1) // (c + 1) >= 2]
     if corridor is None:
         c = int(rng.choice(fits))
@@ -156,16 +157,33 @@ def _maze(rng: np.random.Generator, h: int, w: int, density: float,
             closed = [n for n in _unit_nbrs(i, j, ny, nx) if n not in links]
             _open_passage(east, south, (i, j), closed[int(rng.integers(len(closed)))])
     g = np.ones((h, w), dtype=np.uint8)
-    r0, c0 = (h - 1 - ny * (c + 1)) // 2, (w - 1 - nx * (c + 1)) // 2
-    for i in range(ny):
-        for j in range(nx):
-            r, col = r0 + 1 + i * (c + 1), c0 + 1 + j * (c + 1)
-            g[r:r + c, col:col + c] = 0
+    rows, cols = _unit_spans(rng, h, ny, c), _unit_spans(rng, w, nx, c)
+    for i, (r, rh) in enumerate(rows):
+        for j, (col, cw) in enumerate(cols):
+            g[r:r + rh, col:col + cw] = 0
             if east[i, j]:
-                g[r:r + c, col + c] = 0
+                g[r:r + rh, col + cw] = 0
             if south[i, j]:
-                g[r + c, col:col + c] = 0
+                g[r + rh, col:col + cw] = 0
     return g
+
+
+def _unit_spans(rng: np.random.Generator, length: int, n: int, c: int) -> list[tuple[int, int]]:
+    """(first cell, width) of ``n`` maze units of width ``c`` along a side of ``length`` cells:
+    leftover cells widen random units by one (up to 3 cells), and what is still left over is
+    split between the two borders."""
+    widths = np.full(n, c)
+    spare = length - 1 - n * (c + 1)
+    if c < 3:
+        grow = rng.permutation(n)[:spare]
+        widths[grow] += 1
+        spare -= len(grow)
+    start = spare // 2 + 1
+    spans = []
+    for wd in widths:
+        spans.append((start, int(wd)))
+        start += int(wd) + 1
+    return spans
 
 
 def _unit_nbrs(i: int, j: int, ny: int, nx: int) -> list[tuple[int, int]]:
