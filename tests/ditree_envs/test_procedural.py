@@ -236,3 +236,13 @@ def test_procedural_env_constructor_checks_families():
     env = gym.make("CarMaze-Procedural-v0", families=["forest"], sides=(12, 14), density=0.1)
     env.reset(seed=0)
     assert env.unwrapped.scenario_name.startswith("forest-") and max(env.unwrapped.maze.shape) <= 14
+
+
+def test_procedural_env_renders_the_current_map():
+    import gymnasium as gym
+
+    env = gym.make("CarMaze-Procedural-v0", render_mode="rgb_array")
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        h, w = env.unwrapped.maze.shape
+        assert env.render().shape == (40 * h, 40 * w, 3)  # 40 px per 1 m cell
