@@ -361,7 +361,7 @@ def repair(grid: np.ndarray, rng: np.random.Generator, min_pocket: int = MIN_POC
                     if not (0 <= end[0] < h and 0 <= end[1] < w):
                         continue
                     pocket = int(lab[end])
-                    if pocket in (0, main) or (pocket in joins and len(joins[pocket][0]) < length):
+                    if pocket in (0, main):
                         continue
                     run = [(int(r + k * dr), int(c + k * dc)) for k in range(1, length + 1)]
                     if all(0 < a < h - 1 and 0 < b < w - 1 and g[a, b] for a, b in run):
