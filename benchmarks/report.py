@@ -1,7 +1,7 @@
 """``ditree-bench report DIR``: the paper's table, success against budget, path quality.
 
-Reads ``DIR/results.csv`` and writes ``DIR/report.md``, ``DIR/report.html`` (figures embedded)
-and ``DIR/figures/*.png``. Statistics:
+Reads ``DIR/results.csv`` (as a DataFrame, :func:`benchmarks.load_results`) and writes
+``DIR/report.md``, ``DIR/report.html`` (figures embedded) and ``DIR/figures/*.png``. Statistics:
 
 * success rate per (scenario, planner) with a 95 % Wilson score interval;
 * mean +- sample std of the time to solution over the successful trials (as in the paper; a
@@ -28,14 +28,18 @@ from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import quote
 
 import numpy as np
 
 from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
 
-from .store import STATUSES, read_results, read_sidecar
+from .analysis import load_results
+from .store import STATUSES, read_sidecar
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: The paper's average success rate [%] over the 15 test scenarios at a 120 s budget
 #: (FACTS / issue #4). Only averages are published; per-scenario values are not.
@@ -95,19 +99,16 @@ def bootstrap_median(times: Sequence[float], n_boot: int = N_BOOTSTRAP, seed: in
     return med, lo, hi
 
 
-def success_at(rows: Sequence[dict], budget_s: float) -> float:
+def _solved_mask(trials: pd.DataFrame) -> pd.Series:
+    """Which trials succeeded, as plain bools (a missing ``success`` is a failure)."""
+    return trials["success"].fillna(False).astype(bool)
+
+
+def success_at(trials: pd.DataFrame, budget_s: float) -> float:
     """Fraction of trials solved within ``budget_s`` (by their recorded time to solution)."""
-    if not rows:
+    if trials.empty:
         return float("nan")
-    return sum(1 for r in rows if r["success"] and _num(r["time_to_solution_s"]) <= budget_s) / len(rows)
-
-
-def _num(v: Any) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-    return f
+    return int((_solved_mask(trials) & (trials["time_to_solution_s"] <= budget_s)).sum()) / len(trials)
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
@@ -118,54 +119,53 @@ def _mean_std(values: Sequence[float]) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else float("nan")
 
 
-def follows_paper_protocol(rows: Sequence[dict]) -> bool:
+def follows_paper_protocol(trials: pd.DataFrame) -> bool:
     """Whether trials (of one planner on one robot) ran the paper's protocol.
 
     That is every one of the 15 test scenarios, nothing else, and every trial at the 120 s budget:
     only then is an average over them comparable with the paper's published average.
     """
-    scenarios = {r["scenario"] for r in rows}
-    limits = {_num(r["time_limit_s"]) for r in rows}
-    return scenarios == set(TEST_ORDER) and limits == {PAPER_BUDGET_S}
+    limits = set(trials["time_limit_s"].tolist())
+    return set(trials["scenario"]) == set(TEST_ORDER) and limits == {PAPER_BUDGET_S}
 
 
 @dataclass
 class Cell:
-    """The trials of one planner on one scenario (or on all of them)."""
+    """The trials of one planner on one scenario (or on all of them), as rows of the results frame."""
 
     planner: str
     scenario: str
-    rows: list[dict] = field(default_factory=list)
+    trials: pd.DataFrame
 
     @property
     def n(self) -> int:
-        return len(self.rows)
+        return len(self.trials)
 
     @property
-    def solved(self) -> list[dict]:
-        return [r for r in self.rows if r["success"]]
+    def solved(self) -> pd.DataFrame:
+        return self.trials[_solved_mask(self.trials)]
 
     @property
     def k(self) -> int:
-        return len(self.solved)
+        return int(_solved_mask(self.trials).sum())
 
     @property
     def rate(self) -> float:
         return self.k / self.n if self.n else float("nan")
 
     def times(self) -> list[float]:
-        return [_num(r["time_to_solution_s"]) for r in self.solved]
+        return self.solved["time_to_solution_s"].tolist()
 
     def times_with_failures(self, column: str = "time_to_solution_s") -> list[float]:
         """One time per trial on the clock ``column``: failures +inf, solved trials without it left out."""
-        out = [_num(r.get(column)) if r["success"] else math.inf for r in self.rows]
-        return [t for t in out if not math.isnan(t)]
+        return self.trials[column].where(_solved_mask(self.trials), math.inf).dropna().tolist()
 
     def metric(self, column: str) -> list[float]:
-        return [_num(r[column]) for r in self.solved if math.isfinite(_num(r.get(column)))]
+        values = self.solved[column]
+        return values[np.isfinite(values)].tolist()
 
     def count(self, status: str) -> int:
-        return sum(1 for r in self.rows if r["status"] == status)
+        return int((self.trials["status"] == status).sum())
 
 
 # --- formatting -------------------------------------------------------------------------------
@@ -209,8 +209,8 @@ def _fmt_median(times: Sequence[float]) -> str:
     return f"{_fmt_t(med)} [{_fmt_t(lo)}, {_fmt_t(hi)}]"
 
 
-def _fmt_count(rows: Sequence[dict], column: str) -> str:
-    values = [_num(r[column]) for r in rows if r.get(column) is not None]
+def _fmt_count(trials: pd.DataFrame, column: str) -> str:
+    values = trials[column].dropna().astype(float).tolist()
     return f"{np.mean(values):.0f}" if values else "–"
 
 
@@ -340,23 +340,22 @@ def _ordered(values: Sequence[str], preferred: Sequence[str] = ()) -> list[str]:
     return first + [v for v in seen if v not in first]
 
 
-def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[str, bytes],
+def _robot_sections(robot: str, trials: pd.DataFrame, reference: str, figures: dict[str, bytes],
                     plots_dir: Path | None, planner_order: Sequence[str] = ()) -> list[Section]:
     title = ROBOT_TITLES.get(robot, robot)
-    planners = _ordered([r["planner"] for r in rows], planner_order)
-    scenarios = _ordered([r["scenario"] for r in rows], TEST_ORDER + VALIDATION_ORDER)
-    cells = {(p, s): Cell(p, s) for p in planners for s in scenarios}
-    overall = {p: Cell(p, "all") for p in planners}
-    for r in rows:
-        cells[(r["planner"], r["scenario"])].rows.append(r)
-        overall[r["planner"]].rows.append(r)
-    limits = sorted({_num(r["time_limit_s"]) for r in rows if math.isfinite(_num(r["time_limit_s"]))})
+    planners = _ordered(trials["planner"].tolist(), planner_order)
+    scenarios = _ordered(trials["scenario"].tolist(), TEST_ORDER + VALIDATION_ORDER)
+    empty = trials.iloc[:0]
+    by_cell = dict(iter(trials.groupby(["planner", "scenario"], sort=False)))
+    cells = {(p, s): Cell(p, s, by_cell.get((p, s), empty)) for p in planners for s in scenarios}
+    overall = {p: Cell(p, "all", t) for p, t in trials.groupby("planner", sort=False)}
+    limits = sorted(set(trials["time_limit_s"].dropna().tolist()) - {math.inf, -math.inf})
     limit = limits[-1] if limits else 120.0
-    trials = sorted({c.n for c in cells.values() if c.n})
+    counts = sorted({c.n for c in cells.values() if c.n})
     sections: list[Section] = []
 
     # loud problems first
-    invalid = [r for r in rows if r["valid"] is False]
+    invalid = trials[~trials["valid"].fillna(True).astype(bool)].to_dict("records")
     if invalid:
         lines = [f"{len(invalid)} solution(s) claimed by a planner FAILED re-simulation and count as "
                  f"failures:"]
@@ -365,7 +364,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
         if len(invalid) > 50:
             lines.append(f"  ... and {len(invalid) - 50} more (status 'invalid' in results.csv)")
         sections.append(Section(f"{title}: INVALID SOLUTIONS", "\n".join(lines), warn=True))
-    crashes = [r for r in rows if r["status"] == "crash"]
+    crashes = trials[trials["status"] == "crash"].to_dict("records")
     if crashes:
         lines = [f"{len(crashes)} trial(s) crashed (counted as failures):"]
         lines += [f"  {r['planner']} on {r['scenario']} trial {r['trial']}: {r['error']}"
@@ -376,7 +375,8 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
 
     # the paper's table; its averages only beside planners that ran its protocol
     published = PAPER_SUCCESS_120S.get(robot, {})
-    paper = {p: published[p] for p in planners if p in published and follows_paper_protocol(overall[p].rows)}
+    paper = {p: published[p] for p in planners
+             if p in published and follows_paper_protocol(overall[p].trials)}
     body = [[s] + [_cell_text(cells[(p, s)]) for p in planners] for s in scenarios]
     avg = ["**Average**"]
     for p in planners:
@@ -392,7 +392,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
         body.append(["Paper (average, 120 s)"]
                     + [f"{paper[p]:.1f}%" if p in paper else "–" for p in planners])
     note = (f"Success rate (95 % Wilson interval) · mean ± std time to solution over the successful trials. "
-            f"{'/'.join(map(str, trials)) or 0} trial(s) per cell, time limit "
+            f"{'/'.join(map(str, counts)) or 0} trial(s) per cell, time limit "
             f"{'/'.join(f'{x:g}' for x in limits)} s. Average: mean of the per-scenario success rates "
             f"(interval and time pooled over all trials).")
     if show_paper:
@@ -404,7 +404,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
                             table=Table(["Scenario"] + planners, body, note)))
 
     # per planner summary with medians on both clocks
-    has_cold = any(math.isfinite(_num(r.get(COLD_COLUMN))) for r in rows)
+    has_cold = bool(np.isfinite(trials[COLD_COLUMN]).any())
     body = []
     for p in planners:
         c = overall[p]
@@ -425,7 +425,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
         f"their interval is a {N_BOOTSTRAP}-sample percentile bootstrap over trials.")))
 
     # what became of the trials, with the legend of the statuses
-    statuses = list(STATUSES) + sorted({r["status"] for r in rows} - set(STATUSES))
+    statuses = list(STATUSES) + sorted(set(trials["status"]) - set(STATUSES))
     body = [[s_, STATUS_MEANINGS.get(s_, "–")] + [overall[p].count(s_) for p in planners]
             for s_ in statuses]
     sections.append(Section(f"{title}: trial outcomes", table=Table(
@@ -436,7 +436,7 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
     budgets = [b for b in BUDGETS_S if b <= limit + 1e-9]
     if not budgets or budgets[-1] < limit - 1e-9:
         budgets.append(limit)
-    body = [[p] + [_fmt_pct(success_at(overall[p].rows, b), 1) for b in budgets] for p in planners]
+    body = [[p] + [_fmt_pct(success_at(overall[p].trials, b), 1) for b in budgets] for p in planners]
     sections.append(Section(f"{title}: success rate at a given budget", table=Table(
         ["Planner"] + [f"{b:g} s" for b in budgets], body,
         "Read off each trial's time to first solution in the one run (a trial solved after t counts "
@@ -514,12 +514,13 @@ def _robot_sections(robot: str, rows: list[dict], reference: str, figures: dict[
                          _fmt_mean_std(*_mean_std(c.metric("path_duration_s")), " s", 2),
                          _fmt_mean_std(*_mean_std(c.metric("min_clearance_m")), " m", 3),
                          _fmt_mean_std(*_mean_std(c.metric("smoothness")), "", 3),
-                         _fmt_count(c.rows, "iterations"), _fmt_count(c.rows, "tree_size")])
+                         _fmt_count(c.trials, "iterations"), _fmt_count(c.trials, "tree_size")])
     sections.append(Section(f"{title}: details per scenario and planner", table=Table(
         ["Scenario", "Planner", "Trials", "Success", "Time", "Median [95 % CI]", "Length", "Duration",
          "Min clearance", "Smoothness", "Iterations", "Tree size"], body), terminal=False))
 
-    sections += _plot_sections(title, rows, planners, scenarios, plots_dir)
+    sections += _plot_sections(title, trials.assign(success=_solved_mask(trials)).to_dict("records"),
+                               planners, scenarios, plots_dir)
     return sections
 
 
@@ -534,7 +535,7 @@ def _plot_sections(title: str, rows: list[dict], planners: Sequence[str], scenar
         rel = f"{r['planner']}/{r['scenario']}_{r['trial']:03d}.png"
         if not (plots_dir / rel).is_file():
             continue
-        when = f" {_fmt_t(_num(r['time_to_solution_s']))} s" if r["success"] else ""
+        when = f" {_fmt_t(r['time_to_solution_s'])} s" if r["success"] else ""
         by_planner[r["planner"]].append((f"{plots_dir.name}/{rel}",
                                          f"{r['scenario']} #{r['trial']}: {r['status']}{when}"))
     if not by_planner:
@@ -572,19 +573,19 @@ def _run_info(out_dir: Path) -> Section | None:
 def build_report(out_dir: str | Path, reference: str = "rrt") -> Report:
     """Statistics, tables and figures for a results folder (nothing is written)."""
     out_dir = Path(out_dir)
-    rows = read_results(out_dir)
-    if not rows:
+    trials = load_results(out_dir)
+    if trials.empty:
         raise ValueError(f"{out_dir / 'results.csv'} has no finished trials yet")
     figures: dict[str, bytes] = {}
     sections: list[Section] = []
-    robots = _ordered([r["robot"] for r in rows], ["car", "ant"])
+    robots = _ordered(trials["robot"].tolist(), ["car", "ant"])
     # planners in the order the runs named them, then the paper's order, then as they appear
     order = [p for run in read_sidecar(out_dir).get("runs", [])
              for p in (run.get("config") or {}).get("planners", [])]
     order = list(dict.fromkeys(order + list(PAPER_ORDER)))
     for robot in robots:
-        sub = [r for r in rows if r["robot"] == robot]
-        sections += _robot_sections(robot, sub, reference, figures, out_dir / "plots", order)
+        sections += _robot_sections(robot, trials[trials["robot"] == robot], reference, figures,
+                                    out_dir / "plots", order)
     info = _run_info(out_dir)
     if info is not None:
         sections.append(info)

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from benchmarks.cli import main
@@ -125,7 +126,7 @@ def test_bootstrap_median_and_success_at_budget():
     assert bootstrap_median([1.0, 2.0, 3.0]) == bootstrap_median([1.0, 2.0, 3.0])  # deterministic
     rows = [{"success": True, "time_to_solution_s": t} for t in (0.5, 3.0, 50.0)]
     rows += [{"success": False, "time_to_solution_s": float("nan")}]
-    assert [success_at(rows, b) for b in (1, 5, 60)] == [0.25, 0.5, 0.75]
+    assert [success_at(pd.DataFrame(rows), b) for b in (1, 5, 60)] == [0.25, 0.5, 0.75]
 
 
 # --- the report -------------------------------------------------------------------------------
@@ -242,7 +243,8 @@ def test_paper_row_only_on_the_paper_protocol_and_for_the_robot_of_the_run(tmp_p
     assert paper_line(protocol("car", limit=5.0), "short_budget") is None
     assert paper_line(protocol("car", scenarios=TEST_ORDER[:14]), "fourteen") is None
     assert paper_line(protocol("car", scenarios=TEST_ORDER + ["ValXL"]), "plus_validation") is None
-    assert not follows_paper_protocol(protocol("car")[-3:]) and follows_paper_protocol(protocol("car")[:15])
+    assert not follows_paper_protocol(pd.DataFrame(protocol("car")[-3:]))
+    assert follows_paper_protocol(pd.DataFrame(protocol("car")[:15]))
 
 
 def test_a_single_value_has_no_spread(tmp_path):
