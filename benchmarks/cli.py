@@ -50,7 +50,9 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
                         f"{','.join(DEFAULT_PLANNERS)} that are available)")
     p.add_argument("--scenarios", action="append", metavar="LIST",
                    help="comma-separated scenario names as in the env ids (Warehouse1,XL3), 'all' "
-                        "(the 15 test scenarios) or 'validation' (default: "
+                        "(the 15 test scenarios), 'validation', 'ood' (the robot's OOD suite: "
+                        "ood-car-200 or ood-ant-50), a suite's name, or one of its scenarios "
+                        "(ood-car-200.maze-0000) (default: "
                         f"{','.join(DEFAULT_SCENARIOS)}; with --scenario-file: all of its rows)")
     p.add_argument("--scenario-file", metavar="FILE",
                    help="your own scenario table in the paper's CSV format, maps in maps/<maze_name>.csv "
@@ -135,6 +137,7 @@ def _resolve_scenarios(args, robot: str):
         read_scenario_file,
         scenario_split,
     )
+    from ditree_envs.suites import suite_names, suite_reference, suite_scenarios
     names = _split(args.scenarios)
     if args.scenario_file:
         try:
@@ -152,17 +155,23 @@ def _resolve_scenarios(args, robot: str):
     if not names:
         names = list(DEFAULT_SCENARIOS)
     out = []
+    loaded: dict = {}
     for n in names:
         try:
             if n == "all":
                 out += scenario_split("test", robot)
             elif n == "validation":
                 out += scenario_split("validation", robot)
+            elif suite_reference(n):
+                out += suite_scenarios(n, robot, loaded=loaded)
             else:
                 out.append(get_scenario(n, robot))
         except KeyError:
-            raise UsageError(f"unknown scenario {n!r}; known: all, validation, "
+            raise UsageError(f"unknown scenario {n!r}; known: all, validation, ood (the robot's "
+                             f"suite: {', '.join(suite_names())}), "
                              f"{', '.join(TEST_ORDER + VALIDATION_ORDER)}") from None
+        except MapError as exc:  # a suite that cannot be loaded (SuiteError) or generated
+            raise UsageError(str(exc)) from None
     return list({s.name: s for s in out}.values())
 
 
@@ -335,6 +344,9 @@ def cmd_list(args) -> int:
     for split in ("test", "validation"):
         names = [n for n, s in table.items() if s.split == split]
         print(f"{split} scenarios ({args.robot}): " + ", ".join(names))
+    from ditree_envs.suites import read_spec, suites_for
+    suites = [f"{n} ({read_spec(n).count} generated scenarios)" for n in suites_for(args.robot)]
+    print(f"ood suites ({args.robot}, --scenarios ood): " + (", ".join(suites) or "none"))
     return 0
 
 

@@ -1,11 +1,12 @@
-"""Tune a baseline planner's settings on the validation scenarios (never on the test scenarios).
+"""Tune a baseline planner's settings on the validation scenarios (never on the test scenarios
+or the OOD suites).
 
 Runs one planner configuration on ValSmall, ValLarge and ValXL (or on the scenarios of
-``--scenario-file``, which must not use a test map) for a few seeds, with a single worker so that
-the machine's other core stays free -- a fresh worker process per trial for the OMPL planners
-(OMPL objects are not picklable and OMPL's RNG is process-global) -- and prints success, time to
-solution and path length per scenario, and the share solved by 1, 2, 5 and 10 s. Seeds start at
-1000, far from the benchmark's test seeds.
+``--scenario-file``, which must use neither a test map nor an OOD suite's) for a few seeds, with a
+single worker so that the machine's other core stays free -- a fresh worker process per trial for
+the OMPL planners (OMPL objects are not picklable and OMPL's RNG is process-global) -- and prints
+success, time to solution and path length per scenario, and the share solved by 1, 2, 5 and 10 s.
+Seeds start at 1000, far from the benchmark's test seeds.
 
 Example::
 
@@ -33,6 +34,7 @@ from ditree_envs.scenarios import (
     read_scenario_file,
     scenario_split,
 )
+from ditree_envs.suites import OOD_SEEDS, ood_scenario_names, suite_reference
 
 SEED0 = 1000
 OMPL_PLANNERS = {"rrt", "sst"}  # may run on OMPL
@@ -98,10 +100,19 @@ def main(argv: list[str] | None = None) -> int:
         bad = [sc.name for sc in chosen if sc.map_name in test_maps]
         if bad:
             ap.error(f"{bad} in {a.scenario_file} are on test maps; tune on the validation mazes only")
+        bad = ood_scenario_names(chosen)
+        if bad:
+            ap.error(f"{bad} in {a.scenario_file} belong to an OOD suite (or are on maps generated from "
+                     f"the OOD seeds {OOD_SEEDS[0]}-{OOD_SEEDS[1] - 1}); suites are for reporting, "
+                     f"never for tuning: tune on the validation mazes or the generated validation split")
     else:
         bad = [s for s in a.scenarios if s in TEST_ORDER]
         if bad:
             ap.error(f"{bad} are test scenarios; tune on the validation scenarios only")
+        bad = [s for s in a.scenarios if suite_reference(s)]
+        if bad:
+            ap.error(f"{bad} name OOD suites; suites are for reporting, never for tuning: tune on the "
+                     f"validation scenarios only")
         chosen = [get_scenario(s, robot=a.robot) for s in a.scenarios]
     params = {}
     for kv in a.set:
