@@ -126,7 +126,8 @@ def test_bad_suite_files_are_refused(tmp_path):
 
 
 def test_an_unknown_suite_lists_the_known_ones():
-    with pytest.raises(SuiteError, match="unknown suite 'ood-car-999'; known suites: ood-ant-50, ood-car-200"):
+    known = "known suites: ood-ant-50, ood-car-200"
+    with pytest.raises(SuiteError, match=f"unknown suite 'ood-car-999'; {known}"):
         read_spec("ood-car-999")
 
 
