@@ -221,9 +221,13 @@ def load_suite(suite: str | os.PathLike, cache_dir: str | os.PathLike | None = N
             f"ditree_envs/assets/suites/{spec.name}.json instead of reusing the name silently")
     root = Path(cache_dir) if cache_dir is not None else cache_root()
     folder = root / f"{spec.name}-v{spec.version}-{digest[:16]}"
-    root.mkdir(parents=True, exist_ok=True)
-    _clear_stale(root)
-    _write_cache(folder, maps, rows)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        _clear_stale(root)
+        _write_cache(folder, maps, rows)
+    except OSError as exc:
+        raise SuiteError(f"suite {spec.name}: cannot write its maps into {root}: "
+                         f"{exc.strerror or exc}; set ${CACHE_ENV} to a writable folder") from None
     table = read_scenario_file(folder / "scenarios.csv", split="ood", maps_dir=folder / "maps")
     if len(table) != len(maps):
         raise SuiteError(f"suite {spec.name}: the cache {folder} holds {len(table)} scenarios, not "

@@ -116,6 +116,15 @@ def test_a_hash_mismatch_names_the_suite_and_says_to_bump_its_version(tmp_path):
         f"ood-tiny.{f}-{i:04d}" for i, f in enumerate(FAMILIES)]
 
 
+def test_an_unwritable_cache_is_a_clear_error(tmp_path):
+    path = _small_spec(tmp_path)
+    _, _, digest = suites.generate_suite(read_spec(path))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(SuiteError, match="cannot write its maps into .*set \\$DITREE_SUITE_CACHE"):
+        load_suite(_small_spec(tmp_path, sha256=digest), cache_dir=blocker / "cache")
+
+
 def test_bad_suite_files_are_refused(tmp_path):
     with pytest.raises(SuiteError, match=r"outside the OOD range \[10000, 20000\)"):
         read_spec(_small_spec(tmp_path, seed=1000))
