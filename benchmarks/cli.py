@@ -168,7 +168,7 @@ def _resolve_scenarios(args, robot: str):
                 out.append(get_scenario(n, robot))
         except KeyError:
             raise UsageError(f"unknown scenario {n!r}; known: all, validation, ood (the robot's "
-                             f"suite: {', '.join(suite_names())}), "
+                             f"suite), {', '.join(suite_names())}, "
                              f"{', '.join(TEST_ORDER + VALIDATION_ORDER)}") from None
         except MapError as exc:  # a suite that cannot be loaded (SuiteError) or generated
             raise UsageError(str(exc)) from None

@@ -171,7 +171,7 @@ def test_suite_scenarios_can_be_picked_by_name_beside_builtin_ones(loaded):
 
 def test_bad_suite_names_are_usage_errors(loaded):
     with pytest.raises(cli.UsageError, match=r"unknown scenario 'ood-car-999'; known: all, validation, "
-                                             r"ood \(the robot's suite: ood-ant-50, ood-car-200\)"):
+                                             r"ood \(the robot's suite\), ood-ant-50, ood-car-200, Race"):
         cli._resolve_scenarios(_args("ood-car-999"), "car")
     with pytest.raises(cli.UsageError, match="suite ood-car-200 has no scenario 'ood-car-200.maze-0001'"):
         cli._resolve_scenarios(_args("ood-car-200.maze-0001"), "car")
