@@ -105,6 +105,15 @@ def save_checkpoint(ckpt: Checkpoint, path: str | Path, graph: bool = False) -> 
     return Path(path)
 
 
+def require_file(path: str | Path) -> Path:
+    """``path`` as a Path; a CheckpointError saying what to do if there is no such file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"policy checkpoint not found: {path}. Train one with "
+                              "`ditree-train car --out DIR` or reinstall ditree to get the shipped one.")
+    return path
+
+
 def read_payload(path: str | Path) -> dict[str, Any]:
     """``torch.load`` a file written by this module, turning every failure into a CheckpointError.
 
@@ -114,10 +123,7 @@ def read_payload(path: str | Path) -> dict[str, Any]:
 
     import torch
 
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"policy checkpoint not found: {path}. Train one with "
-                              "`ditree-train car --out DIR` or reinstall ditree to get the shipped one.")
+    path = require_file(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:

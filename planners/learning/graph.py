@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, check_metadata
+from .checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, check_metadata, require_file
 from .config import ModelConfig
 
 META_KEY = "ditree"
@@ -207,14 +207,12 @@ def open_graph(checkpoint: str | Path, robot: str | None = None,
     """
     import importlib.util
 
-    checkpoint = Path(checkpoint)
+    checkpoint = require_file(checkpoint)  # the same error as loading the weights, no fallback
     gpath = graph_path(checkpoint)
     if importlib.util.find_spec("onnxruntime") is None:
         return None, "onnxruntime is not installed"
     if not gpath.is_file():
         return None, f"no inference graph {gpath.name} beside it"
-    if not checkpoint.is_file():
-        raise CheckpointError(f"policy checkpoint not found: {checkpoint}")
     session = ort_session(gpath, num_threads)
     meta = _metadata(session, gpath)
     if meta.get("weights_sha256") != file_sha256(checkpoint):
