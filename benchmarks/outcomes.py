@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import signal
 import traceback
 from typing import Any
 
 from ditree_envs.problem import PlanningProblem
 
-from .store import now_iso
+from .store import artefact_stem, now_iso
 from .trials import TrialSpec, make_problem
 
 TIME_SPLIT_COLUMNS = ("time_sampling_s", "time_propagation_s", "time_collision_s", "time_nearest_neighbour_s")
@@ -27,9 +26,7 @@ def _signal_name(code: int | None) -> str:
 
 
 def _artefact_stem(spec: TrialSpec) -> str:
-    scenario = re.sub(r"[^\w.-]", "_", spec.scenario.name if spec.scenario else "-")
-    planner = re.sub(r"[^\w.-]", "_", spec.planner)
-    return f"{planner}/{scenario}_{spec.trial:03d}"
+    return artefact_stem(spec.planner, spec.scenario.name if spec.scenario else "-", spec.trial)
 
 
 _PROBLEMS: dict[tuple, PlanningProblem] = {}

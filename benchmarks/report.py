@@ -36,7 +36,7 @@ import numpy as np
 from ditree_envs.scenarios import TEST_ORDER, VALIDATION_ORDER
 
 from .analysis import load_results
-from .store import STATUSES, read_sidecar
+from .store import STATUSES, artefact_stem, read_sidecar
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -532,7 +532,7 @@ def _plot_sections(title: str, rows: list[dict], planners: Sequence[str], scenar
     by_planner: dict[str, list[tuple[str, str]]] = defaultdict(list)
     rank = {s: i for i, s in enumerate(scenarios)}
     for r in sorted(rows, key=lambda r: (rank[r["scenario"]], r["trial"])):
-        rel = f"{r['planner']}/{r['scenario']}_{r['trial']:03d}.png"
+        rel = f"{artefact_stem(r['planner'], r['scenario'], r['trial'])}.png"
         if not (plots_dir / rel).is_file():
             continue
         when = f" {_fmt_t(r['time_to_solution_s'])} s" if r["success"] else ""

@@ -19,6 +19,7 @@ import json
 import math
 import os
 import platform
+import re
 import socket
 import subprocess
 import sys
@@ -33,6 +34,13 @@ from typing import Any
 RESULTS_FILE = "results.csv"
 SIDECAR_FILE = "run.json"
 LOCK_FILE = ".lock"
+
+
+def artefact_stem(planner: str, scenario: str, trial: int) -> str:
+    """``<planner>/<scenario>_NNN``: where a trial's plot and logs go under the results folder
+    (characters other than letters, digits, ``_``, ``.`` and ``-`` become ``_``)."""
+    safe = [re.sub(r"[^\w.-]", "_", x) for x in (planner, scenario or "-")]
+    return f"{safe[0]}/{safe[1]}_{int(trial):03d}"
 
 KEY = ("robot", "planner", "scenario", "trial")
 

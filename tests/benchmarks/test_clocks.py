@@ -106,3 +106,18 @@ def test_a_folder_from_before_the_cold_clock_is_upgraded_and_resumes(tmp_path):
     assert r["cold_time_to_solution_s"] != r["cold_time_to_solution_s"]  # empty: nan
     with ResultStore(tmp_path) as again:  # current now: no second upgrade, the trial is done
         assert ("car", "rrt", "Race", 0) in again.done
+
+
+def test_report_finds_the_plot_of_a_scenario_name_with_odd_characters(tmp_path, scenarios):
+    """The harness writes plots under a sanitised stem; the report must look them up the same way."""
+    import dataclasses
+
+    from benchmarks.report import build_report
+
+    odd = [dataclasses.replace(scenarios[0], name="open map #1")]
+    cfg = BenchConfig(robot="car", planners=["clock-slow-load"], scenarios=odd, trials=1, time_limit_s=5.0,
+                      out_dir=tmp_path / "out", plugins=(PLUGIN,), plot=True)
+    assert run_benchmark(cfg, progress=False) == {"solved": 1}
+    assert (tmp_path / "out" / "plots" / "clock-slow-load" / "open_map__1_000.png").is_file()
+    html = build_report(tmp_path / "out").html()
+    assert "open_map__1_000.png" in html
