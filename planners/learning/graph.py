@@ -21,13 +21,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .checkpoint import FORMAT, FORMAT_VERSION, Checkpoint, CheckpointError, check_metadata, require_file
+from .checkpoint import (
+    FORMAT,
+    FORMAT_VERSION,
+    Checkpoint,
+    CheckpointError,
+    atomic_write,
+    check_metadata,
+    require_file,
+)
 from .config import ModelConfig
 
 META_KEY = "ditree"
@@ -58,7 +64,12 @@ class InferenceGraph:
     path: Path
 
     def __call__(self, x, t, m, c):
-        return self.session.run(None, {"x": x, "t": t, "map": m, "cond": c})[0]
+        return run_session(self.session, x, t, m, c)
+
+
+def run_session(session, x, t, m, c):
+    """One velocity evaluation ``v(x, t | map, cond)`` on an ONNX Runtime session of the network."""
+    return session.run(None, dict(zip(INPUTS, (x, t, m, c))))[0]
 
 
 def example_inputs(cfg: ModelConfig) -> tuple:
@@ -117,19 +128,8 @@ def export_graph(ckpt: Checkpoint, checkpoint_file: str | Path, out: str | Path 
     entry = proto.metadata_props.add()
     entry.key, entry.value = META_KEY, json.dumps(meta, sort_keys=True, default=_plain)
     onnx.checker.check_model(proto)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as f:
-            f.write(proto.SerializeToString())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return out
+    data = proto.SerializeToString()
+    return atomic_write(out, lambda tmp: Path(tmp).write_bytes(data))
 
 
 def _plain(obj: Any) -> Any:

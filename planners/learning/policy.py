@@ -27,6 +27,7 @@ import numpy as np
 
 from .checkpoint import Checkpoint, CheckpointError
 from .config import ModelConfig
+from .graph import run_session
 from .normalization import GOAL_SCALES, Normalization, condition_features, mirror
 
 if TYPE_CHECKING:
@@ -63,7 +64,7 @@ class _Backend:
 
     def __call__(self, x: np.ndarray, t: np.ndarray, m: np.ndarray, c: np.ndarray) -> np.ndarray:
         if self.kind == "onnxruntime":
-            return self._session.run(None, {"x": x, "t": t, "map": m, "cond": c})[0]
+            return run_session(self._session, x, t, m, c)
         import torch
 
         with torch.no_grad():
