@@ -18,7 +18,6 @@ from ditree_envs.scenarios import read_scenario_file
 from planners.base import PlanResult, prepare_planner, register_planner
 
 PLUGIN = str(Path(__file__).resolve())
-OPEN_MAP = ["1,1,1,1,1,1,1,1,1,1,1,1"] + ["1,0,0,0,0,0,0,0,0,0,0,1"] * 3 + ["1,1,1,1,1,1,1,1,1,1,1,1"]
 LOAD_S = 2.5  # longer than budget + grace below
 
 
@@ -51,14 +50,8 @@ register_planner("clock-slow-load", SlowLoad)
 
 
 @pytest.fixture(scope="module")
-def scenarios(tmp_path_factory):
-    d = tmp_path_factory.mktemp("clocks")
-    (d / "maps").mkdir()
-    (d / "maps" / "open.csv").write_text("\n".join(OPEN_MAP) + "\n")
-    f = d / "mine.csv"
-    f.write_text("scenario_name,maze_name,start_row,start_col,start_deg,goal_row,goal_col\n"
-                 "Open,open,2,1,0,2,9\n")
-    return read_scenario_file(f)
+def scenarios(scenario_file):
+    return read_scenario_file(scenario_file)
 
 
 def test_a_slow_load_gets_its_own_allowance_and_both_clocks_are_recorded(tmp_path, scenarios):

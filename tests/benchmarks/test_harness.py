@@ -33,7 +33,6 @@ from ditree_envs.scenarios import get_scenario, read_scenario_file
 from planners.base import PlanResult, register_planner
 
 PLUGIN = str(Path(__file__).resolve())
-OPEN_MAP = ["1,1,1,1,1,1,1,1,1,1,1,1"] + ["1,0,0,0,0,0,0,0,0,0,0,1"] * 3 + ["1,1,1,1,1,1,1,1,1,1,1,1"]
 
 
 # --- toy planners (registered when this file is imported, also inside trial processes) --------
@@ -118,17 +117,6 @@ for _name, _factory in {"toy-straight": Straight, "toy-tamper": Tampered, "toy-s
 
 
 # --- fixtures ---------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def scenario_file(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("scenarios")
-    (d / "maps").mkdir()
-    (d / "maps" / "open.csv").write_text("\n".join(OPEN_MAP) + "\n")
-    f = d / "mine.csv"
-    f.write_text("scenario_name,maze_name,start_row,start_col,start_deg,goal_row,goal_col\n"
-                 "Open,open,2,1,0,2,9\n")
-    return f
-
-
 @pytest.fixture(scope="module")
 def problem(scenario_file):
     return make_problem("car", read_scenario_file(scenario_file)[0], seed=0)
