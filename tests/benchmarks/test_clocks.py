@@ -31,6 +31,13 @@ class SlowLoad:
 
     def prepare(self, problem) -> None:
         time.sleep(LOAD_S)
+        # The drive is built here, outside both the budget and the kill clock: its cost (first
+        # CasADi calls) varies a lot with machine load, and only the 0.2 s in plan() is planning.
+        states, actions = [problem.start], []
+        while not problem.goal_reached(states[-1][None])[0]:
+            actions.append(np.array([10.0, 0.0]))
+            states.append(problem.propagate(states[-1][None], actions[-1][None, None])[0, 1])
+        self.drive = np.array(states), np.array(actions)
         self.loaded = True
 
     def plan(self, problem, budget_s, seed):
@@ -38,11 +45,8 @@ class SlowLoad:
             self.prepare(problem)
         t0 = time.perf_counter()
         time.sleep(0.2)
-        states, actions = [problem.start], []
-        while not problem.goal_reached(states[-1][None])[0]:
-            actions.append(np.array([10.0, 0.0]))
-            states.append(problem.propagate(states[-1][None], actions[-1][None, None])[0, 1])
-        return PlanResult.solved(problem, np.array(states), np.array(actions), time.perf_counter() - t0,
+        states, actions = self.drive
+        return PlanResult.solved(problem, states, actions, time.perf_counter() - t0,
                                  extra={"policy_load_s": LOAD_S})
 
 
