@@ -146,8 +146,11 @@ class Scan:
     clean_end: int = 0
 
 
-def scan_results(data: bytes) -> Scan:
+def scan_results(data: bytes, key=trial_key) -> Scan:
     """Parse a results file record by record, resynchronising at the next line after damage.
+
+    ``key`` maps a row to its identity (duplicates after the first are dropped); another
+    append-only file of the folder (``tracking.csv``) passes its own.
 
     Every record starts at a line start. A record that does not parse as a trial (wrong number of
     fields, NUL bytes, bad UTF-8, a cell that is not a number, no final newline) is skipped one
@@ -194,9 +197,9 @@ def scan_results(data: bytes) -> Scan:
             bad.append((i, str(exc)))
             i += 1
             continue
-        key = trial_key(row)
-        if key not in seen:
-            seen.add(key)
+        row_key = key(row)
+        if row_key not in seen:
+            seen.add(row_key)
             scan.rows.append(row)
         scan.clean_end = starts[i + n]
         i += n
@@ -247,12 +250,16 @@ class ResultStore:
     """The results folder of one benchmark: an append-only CSV plus the JSON sidecar.
 
     Use as a context manager; it holds an exclusive lock on the folder so that two runs cannot
-    write the same file at once.
+    write the same file at once. ``file_name``, ``columns`` and ``key`` make it the store of
+    another append-only table of the folder (``ditree-bench track``'s ``tracking.csv``).
     """
 
-    def __init__(self, out_dir: str | Path):
+    def __init__(self, out_dir: str | Path, file_name: str = RESULTS_FILE,
+                 columns: list[str] = COLUMNS, key=trial_key):
         self.dir = Path(out_dir)
-        self.path = self.dir / RESULTS_FILE
+        self.path = self.dir / file_name
+        self.columns = list(columns)
+        self.key = key
         self._fh = None
         self._lock = None
         self.done: set[tuple[str, str, str, int]] = set()
@@ -271,29 +278,29 @@ class ResultStore:
         self._acquire_lock()
         if self.path.exists():
             data = self.path.read_bytes()
-            scan = scan_results(data)
+            scan = scan_results(data, self.key)
             if scan.header is None and scan.damaged:
                 raise StoreError(f"{self.path} holds no CSV header: "
                                  f"{_damage_note(self.path, scan.damaged)}; move it away or use a "
                                  f"new --out folder")
             if scan.header is None:
                 self.path.unlink()
-            elif scan.header != COLUMNS and set(scan.header) < set(COLUMNS):
+            elif scan.header != self.columns and set(scan.header) < set(self.columns):
                 self._upgrade(scan)  # written before some columns existed
                 self.rows_read = scan.rows
-                self.done = {trial_key(r) for r in self.rows_read}
-            elif scan.header != COLUMNS:
-                missing = [c for c in COLUMNS if c not in scan.header]
+                self.done = {self.key(r) for r in self.rows_read}
+            elif scan.header != self.columns:
+                missing = [c for c in self.columns if c not in scan.header]
                 raise StoreError(f"{self.path} was written with other columns (missing {missing}); "
                                  f"use a new --out folder")
             else:
                 self._report_damage(scan, data)
                 self.rows_read = scan.rows
-                self.done = {trial_key(r) for r in self.rows_read}
+                self.done = {self.key(r) for r in self.rows_read}
         new = not self.path.exists()
         self._fh = open(self.path, "a", newline="")
         if new:
-            self._write_line(COLUMNS)
+            self._write_line(self.columns)
 
     def _upgrade(self, scan: Scan) -> None:
         """Rewrite a results file whose columns are a subset of :data:`COLUMNS` (an older ditree)
@@ -304,13 +311,13 @@ class ResultStore:
         tmp = self.path.with_name(self.path.name + ".upgrade.tmp")
         with open(tmp, "w", newline="") as fh:
             writer = csv.writer(fh, lineterminator="\n")
-            writer.writerow(COLUMNS)
+            writer.writerow(self.columns)
             for row in scan.rows:
-                writer.writerow([format_value(row.get(c)) for c in COLUMNS])
+                writer.writerow([format_value(row.get(c)) for c in self.columns])
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, self.path)
-        added = [c for c in COLUMNS if c not in scan.header]
+        added = [c for c in self.columns if c not in scan.header]
         warnings.warn(f"{self.path}: written by an older ditree; added the columns {added} (empty in "
                       f"its {len(scan.rows)} rows)", StoreWarning, stacklevel=3)
 
@@ -358,13 +365,13 @@ class ResultStore:
 
     def append(self, row: dict[str, Any]) -> None:
         """Write one finished trial (durably) and mark its key done."""
-        key = trial_key(row)
+        key = self.key(row)
         if key in self.done:
             return
-        unknown = set(row) - set(COLUMNS)
+        unknown = set(row) - set(self.columns)
         if unknown:
             raise KeyError(f"unknown result columns {sorted(unknown)}")
-        self._write_line(format_value(row.get(c)) for c in COLUMNS)
+        self._write_line(format_value(row.get(c)) for c in self.columns)
         self.done.add(key)
 
     def write_file(self, relpath: str, data: bytes | str) -> Path:

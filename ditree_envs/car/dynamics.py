@@ -49,17 +49,29 @@ DELTA_LIMITS = (-0.4, 0.4)
 V_LIMITS = (0.0, 10.0)
 
 
-def _make_derivatives(cos, sin, tanh):
-    """The model's equations, closed over a math backend's cos, sin and tanh."""
+#: The car's constants, in the order of a ``params`` mapping's keys (see :func:`derivatives`).
+PARAM_NAMES = ("M", "C1", "C2", "CM1", "CM2", "CR0", "CR2")
+
+
+def nominal_params() -> dict[str, float]:
+    """The constants of the nominal car, by :data:`PARAM_NAMES` (a perturbed model changes them)."""
+    return {"M": M, "C1": C1, "C2": C2, "CM1": CM1, "CM2": CM2, "CR0": CR0, "CR2": CR2}
+
+
+def _make_derivatives(cos, sin, tanh, params=None):
+    """The model's equations, closed over a math backend's cos, sin and tanh and the car's
+    constants (``params``, a mapping over :data:`PARAM_NAMES`; None: the nominal car)."""
+    p = nominal_params() if params is None else params
+    m, c1, c2, cm1, cm2, cr0, cr2 = (float(p[k]) for k in PARAM_NAMES)
 
     def derivatives(x, y, psi, v, D, delta, u_D, u_delta):
-        fx = (CM1 - CM2 * v) * D - CR2 * v * v - CR0 * tanh(5.0 * v)
-        beta = C1 * delta
+        fx = (cm1 - cm2 * v) * D - cr2 * v * v - cr0 * tanh(5.0 * v)
+        beta = c1 * delta
         return (
             v * cos(psi + beta),
             v * sin(psi + beta),
-            C2 * v * delta,
-            (fx / M) * cos(beta),
+            c2 * v * delta,
+            (fx / m) * cos(beta),
             u_D,
             u_delta,
         )
@@ -67,12 +79,14 @@ def _make_derivatives(cos, sin, tanh):
     return derivatives
 
 
-def derivatives(x, y, psi, v, D, delta, u_D, u_delta, lib):
+def derivatives(x, y, psi, v, D, delta, u_D, u_delta, lib, params=None):
     """Time derivatives of the six states; ``lib`` supplies cos, sin and tanh.
 
     Works on floats (``lib=math``), numpy arrays (``lib=numpy``) and CasADi symbols (``lib=casadi``).
+    ``params`` (a mapping over :data:`PARAM_NAMES`) replaces the car's constants: a perturbed car
+    is these equations with other numbers, not a second model.
     """
-    return _make_derivatives(lib.cos, lib.sin, lib.tanh)(x, y, psi, v, D, delta, u_D, u_delta)
+    return _make_derivatives(lib.cos, lib.sin, lib.tanh, params)(x, y, psi, v, D, delta, u_D, u_delta)
 
 
 def casadi_model():
@@ -157,8 +171,12 @@ def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return out
 
 
-def propagate_numpy(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """The same integration as :func:`propagate`, vectorised over the batch with numpy."""
+def propagate_numpy(states: np.ndarray, actions: np.ndarray, params=None) -> np.ndarray:
+    """The same integration as :func:`propagate`, vectorised over the batch with numpy.
+
+    ``params`` (see :func:`derivatives`) integrates a car with other constants (a perturbed
+    model for execution studies); the limits stay those of the module docstring.
+    """
     states = np.asarray(states, dtype=np.float64)
     actions = np.asarray(actions, dtype=np.float64)
     _check_shapes(states, actions)
@@ -170,7 +188,7 @@ def propagate_numpy(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     ud = np.ascontiguousarray(u[:, :, 1].T)
     x, y, psi, v, D, delta = (states[:, i].copy() for i in range(STATE_DIM))
     for t in range(T):
-        dx, dy, dpsi, dv, dD, ddelta = derivatives(x, y, psi, v, D, delta, uD[t], ud[t], np)
+        dx, dy, dpsi, dv, dD, ddelta = derivatives(x, y, psi, v, D, delta, uD[t], ud[t], np, params)
         x = x + DT * dx
         y = y + DT * dy
         psi = psi + DT * dpsi
