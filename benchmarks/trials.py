@@ -11,20 +11,35 @@ import os
 import re
 import sys
 import zlib
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ditree_envs.maze import builtin_map_path
 from ditree_envs.problem import PlanningProblem
+from ditree_envs.robots import find_robot, robot_names
 from ditree_envs.scenarios import Scenario
 
+
+class _RegistryEnvs(Mapping):
+    """robot name -> its env class as ``"module:Class"``, read from the robot registry
+    (:mod:`ditree_envs.robots`) on every access, so robots registered later are included."""
+
+    def __getitem__(self, robot: str) -> str:
+        spec = find_robot(robot)
+        if spec is None:
+            raise KeyError(robot)
+        return spec.env_entry_point
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(robot_names())
+
+    def __len__(self) -> int:
+        return len(robot_names())
+
+
 #: Gymnasium env class per robot ("module:Class"); imported only when that robot is used.
-ROBOT_ENVS = {
-    "car": "ditree_envs.car.env:CarMazeEnv",
-    "ant": "ditree_envs.ant.env:AntMazeEnv",
-}
-#: The pip extra that brings a robot's optional dependencies.
-ROBOT_EXTRAS = {"ant": "ant"}
+ROBOT_ENVS: Mapping[str, str] = _RegistryEnvs()
 #: How long building the problem and the planner may take before a trial counts as hung [s].
 SETUP_TIMEOUT_S = 300.0
 #: The largest budget and grace [s] (about 11.6 days): a trial's backstop is a ``signal.alarm``
@@ -35,15 +50,10 @@ MAX_SECONDS = 1_000_000
 # --- problems, seeds, budgets -----------------------------------------------------------------
 def env_class(robot: str):
     """The Gymnasium env class of a robot, imported lazily (the ant needs MuJoCo)."""
-    if robot not in ROBOT_ENVS:
-        raise ValueError(f"unknown robot {robot!r}; choose from {', '.join(ROBOT_ENVS)}")
-    module, cls = ROBOT_ENVS[robot].split(":")
-    try:
-        return getattr(importlib.import_module(module), cls)
-    except ImportError as exc:
-        extra = ROBOT_EXTRAS.get(robot)
-        hint = f" (pip install 'ditree[{extra}]')" if extra else ""
-        raise ImportError(f"the {robot} robot needs {module}, which failed to import: {exc}{hint}") from exc
+    spec = find_robot(robot)
+    if spec is None:
+        raise ValueError(f"unknown robot {robot!r}; choose from {', '.join(robot_names())}")
+    return spec.env_class()
 
 
 def make_problem(robot: str, scenario: Scenario, seed: int | None = None) -> PlanningProblem:

@@ -1,46 +1,35 @@
-"""Registers every ditree environment id with Gymnasium (idempotent)."""
+"""Registers every ditree environment id with Gymnasium (idempotent).
+
+The ids come from the robot registry (:mod:`ditree_envs.robots`): each robot's spec names its env
+classes, scenarios and time limit; :func:`~ditree_envs.robots.register_robot` registers a new
+robot's ids itself.
+"""
 
 from __future__ import annotations
 
-import gymnasium as gym
+from .robots import get_robot, robot_names
 
-from .scenarios import TEST_ORDER, VALIDATION_ORDER
-
-CAR_MAX_STEPS = 3000  # 60 s of simulated time
+CAR_MAX_STEPS = 3000  # 60 s of simulated time (the car spec's max_episode_steps)
 ANT_MAX_STEPS = 1000  # 50 s of simulated time, gymnasium-robotics' AntMaze default
 
 
-def car_env_ids() -> list[str]:
-    """All registered CarMaze ids: per scenario, the training maze, the any-map env and the
+def env_ids(robot: str) -> list[str]:
+    """All ids of a registered robot: per scenario, the training maze, the any-map env and the
     procedural env (a new generated map at each reset)."""
-    return [f"CarMaze-{n}-v0" for n in TEST_ORDER + VALIDATION_ORDER] + [
-        "CarMaze-Train-v0", "CarMaze-v0", "CarMaze-Procedural-v0"]
+    return get_robot(robot).env_ids()
+
+
+def car_env_ids() -> list[str]:
+    """All registered CarMaze ids (:func:`env_ids` of the car)."""
+    return env_ids("car")
 
 
 def ant_env_ids() -> list[str]:
-    """All registered AntMaze ids: per scenario, the training maze, the any-map env and the
-    procedural env (a new generated map at each reset)."""
-    return [f"AntMaze-{n}-v0" for n in TEST_ORDER + VALIDATION_ORDER] + [
-        "AntMaze-Train-v0", "AntMaze-v0", "AntMaze-Procedural-v0"]
-
-
-def _register(env_id: str, entry_point: str, max_steps: int, **kwargs) -> None:
-    if env_id in gym.registry:
-        return
-    gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps, kwargs=kwargs)
+    """All registered AntMaze ids (:func:`env_ids` of the ant)."""
+    return env_ids("ant")
 
 
 def register_envs() -> None:
-    """Register the CarMaze (and, where available, AntMaze) ids."""
-    car = "ditree_envs.car.env:CarMazeEnv"
-    for name in TEST_ORDER + VALIDATION_ORDER:
-        _register(f"CarMaze-{name}-v0", car, CAR_MAX_STEPS, scenario=name)
-    _register("CarMaze-Train-v0", car, CAR_MAX_STEPS, maze_map="D4RL_large")
-    _register("CarMaze-v0", car, CAR_MAX_STEPS)
-    _register("CarMaze-Procedural-v0", "ditree_envs.car.env:ProceduralCarMazeEnv", CAR_MAX_STEPS)
-    ant = "ditree_envs.ant.env:AntMazeEnv"
-    for name in TEST_ORDER + VALIDATION_ORDER:
-        _register(f"AntMaze-{name}-v0", ant, ANT_MAX_STEPS, scenario=name)
-    _register("AntMaze-Train-v0", ant, ANT_MAX_STEPS, maze_map="D4RL_large")
-    _register("AntMaze-v0", ant, ANT_MAX_STEPS)
-    _register("AntMaze-Procedural-v0", "ditree_envs.ant.env:ProceduralAntMazeEnv", ANT_MAX_STEPS)
+    """Register the ids of every robot in the registry (the ant's need MuJoCo only when made)."""
+    for name in robot_names():
+        get_robot(name).register_envs()

@@ -17,6 +17,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ditree_envs.problem import PlanningProblem
+from ditree_envs.robots import find_robot, get_robot
 
 PHASES = ("sampling", "propagation", "collision", "nearest_neighbour")
 
@@ -31,13 +32,28 @@ def params_dict(cfg: Any) -> dict[str, Any]:
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
 
 
-def resolve_robot_defaults(cfg: Any, defaults: dict[str, dict[str, Any]], robot: str) -> Any:
+#: The robot whose planner defaults a robot without its own takes (a hand-built robot that is
+#: not registered, or a registered one with no entry for that planner).
+FALLBACK_ROBOT = "car"
+
+
+def robot_defaults(planner: str, robot: str) -> dict[str, Any]:
+    """The values that robot ``robot`` gives ``planner``'s unset tunables, from the robot registry
+    (:attr:`ditree_envs.robots.RobotSpec.planner_defaults`); a robot without an entry for the
+    planner takes :data:`FALLBACK_ROBOT`'s."""
+    spec = find_robot(robot)
+    if spec is not None and planner in spec.planner_defaults:
+        return spec.defaults_for(planner)
+    return get_robot(FALLBACK_ROBOT).defaults_for(planner)
+
+
+def resolve_robot_defaults(cfg: Any, planner: str, robot: str) -> Any:
     """``cfg`` with every field still at its declared default (None, or 0 for a count of steps)
-    that has a default for ``robot`` in ``defaults`` (else under ``"default"``, for robots without
-    their own) replaced by it: one planner, settings per robot. A value a user sets that differs
-    from the declared default is never overridden, so a per-robot field declares a default that
-    means "unset" (None, or 0 where 0 is not a usable value)."""
-    own = defaults.get(robot, defaults.get("default", {}))
+    that has a default for ``robot`` (:func:`robot_defaults` of ``planner``) replaced by it: one
+    planner, settings per robot. A value a user sets that differs from the declared default is
+    never overridden, so a per-robot field declares a default that means "unset" (None, or 0
+    where 0 is not a usable value)."""
+    own = robot_defaults(planner, robot)
     declared = {f.name: f.default for f in dataclasses.fields(cfg)}
     return dataclasses.replace(cfg, **{k: v for k, v in own.items()
                                        if _same(getattr(cfg, k), declared[k])})

@@ -8,11 +8,11 @@ at a time with a fresh local map per chunk. Every state of the edge is checked f
 returned paths are collision-free and dynamically feasible whatever the policy proposes.
 
 Tunables left at 0 (None for ``keep_valid_prefix`` and ``max_failures``) take the robot's
-default (:data:`ROBOT_DEFAULTS`): the car executes 16 actions per policy call on 64-step edges,
-drops colliding edges and retires a node after 2 of them; the ant executes 4 of its 16-action
-chunks on 32-step edges, keeps the valid prefix of a colliding edge (chosen on the ant's
-validation scenarios by how fast the tree grows: docs/planners.md) and never retires a node. The
-results record the resolved values.
+default (its ``planner_defaults["ditree"]`` in the robot registry, :mod:`ditree_envs.robots`):
+the car executes 16 actions per policy call on 64-step edges, drops colliding edges and retires a
+node after 2 of them; the ant executes 4 of its 16-action chunks on 32-step edges, keeps the
+valid prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the tree
+grows: docs/planners.md) and never retires a node. The results record the resolved values.
 
 Loading the policy (once per planner object: about 0.1 s from the checkpoint's exported graph,
 with no torch import; a few seconds when it must fall back to torch) happens in :meth:`prepare`
@@ -42,14 +42,6 @@ from .base import PlanResult, param, resolve_robot_defaults
 from .checks import Ranges, check_file
 from .samplers import MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
-
-#: What a tunable left at 0 means, per robot.
-ROBOT_DEFAULTS = {"car": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False,
-                          "max_failures": 2},
-                  "ant": {"edge_steps": 32, "execute_steps": 4, "keep_valid_prefix": True,
-                          "max_failures": 0}}
-ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
-
 
 
 @dataclass
@@ -97,7 +89,7 @@ class DiTree:
         if robot not in self._backbones:
             t0 = time.perf_counter()
             from .learning.sampler import FlowSampler  # torch only when DiTree is used
-            c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, robot)
+            c = resolve_robot_defaults(self.cfg, "ditree", robot)
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)

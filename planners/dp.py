@@ -7,7 +7,8 @@ goal or the budget runs out. ``parallel_rollouts`` rollouts advance in lock-step
 batched policy call serves them all (the paper ran one at a time); each is independent, so the
 first to reach the goal is the answer.
 
-Tunables left at 0 take the robot's default: the car executes 8 actions per call and gives up a
+Tunables left at 0 take the robot's default (its ``planner_defaults["dp"]`` in the robot registry,
+:mod:`ditree_envs.robots`): the car executes 8 actions per call and gives up a
 rollout after 4,000 steps, the ant 2 and 1,000 (the paper's settings, FACTS §8).
 """
 
@@ -31,11 +32,6 @@ from .base import (
 )
 from .checks import Ranges, check_file, check_params
 from .tree import finish_path
-
-#: What a tunable left at 0 means, per robot.
-ROBOT_DEFAULTS = {"car": {"execute_steps": 8, "max_steps": 4000},
-                  "ant": {"execute_steps": 2, "max_steps": 1000}}
-ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
 
 
 @dataclass
@@ -72,7 +68,7 @@ class DP:
         if robot not in self._samplers:
             t0 = time.perf_counter()
             from .learning.sampler import FlowSampler
-            c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, robot)
+            c = resolve_robot_defaults(self.cfg, "dp", robot)
             self._samplers[robot] = FlowSampler(checkpoint=c.checkpoint or None, robot=robot, goal_bias=1.0,
                                                 execute_steps=c.execute_steps, edge_steps=c.execute_steps,
                                                 euler_steps=c.euler_steps)
@@ -89,7 +85,7 @@ class DP:
         deadline = Deadline(budget_s)
         rng = np.random.default_rng(seed)
         timer = PhaseTimer()
-        c = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, problem.robot.name)
+        c = resolve_robot_defaults(self.cfg, "dp", problem.robot.name)
         R, E = c.parallel_rollouts, c.execute_steps
         states = np.tile(problem.start, (R, 1))
         prev = np.zeros((R, problem.action_dim))

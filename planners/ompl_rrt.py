@@ -28,6 +28,7 @@ from typing import ClassVar
 import numpy as np
 
 from ditree_envs.problem import PlanningProblem
+from ditree_envs.robots import find_robot, resolve
 
 from .base import Deadline, PlanResult, param, params_dict, resolve_robot_defaults
 from .checks import Ranges, check_params
@@ -89,26 +90,18 @@ class ScalarHooks:
 def scalar_hooks(problem: PlanningProblem) -> ScalarHooks:
     """The robot's scalar step and collision test, or batched fallbacks (B = 1).
 
-    A robot can provide ``scalar_hooks(maze) -> ScalarHooks`` itself; the car's are built here from
-    ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``.
+    A robot can provide ``scalar_hooks(maze) -> ScalarHooks`` itself, or name a function that
+    builds them in its registry entry (:attr:`ditree_envs.robots.RobotSpec.scalar_hooks`; the
+    car's wraps ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``).
     """
     robot, maze = problem.robot, problem.maze
     own = getattr(robot, "scalar_hooks", None)
     if callable(own):
         return own(maze)
-    if robot.name == "car" and hasattr(robot, "collides_scalar"):
-        from ditree_envs.car import dynamics
-
-        step_scalar = dynamics.step_scalar
-        collides_scalar = robot.collides_scalar
-
-        def car_step(s, u):
-            return step_scalar(s, u[0], u[1])
-
-        def car_collides(s):
-            return collides_scalar(maze, s[0], s[1], s[2])
-
-        return ScalarHooks(car_step, car_collides, (2,), "python-scalar")
+    spec = find_robot(robot.name)
+    if spec is not None and spec.scalar_hooks is not None:
+        step, collides, angle_dims = resolve(spec.scalar_hooks)(robot, maze)
+        return ScalarHooks(step, collides, tuple(angle_dims), "python-scalar")
 
     n = problem.state_dim
 
@@ -140,13 +133,8 @@ def state_bounds(problem: PlanningProblem, angle_dims, seed: int = 0) -> tuple[n
 
 
 # --- the planner --------------------------------------------------------------------------------
-#: Edge durations [env steps] per robot for the tunables left at 0. The car's were tuned on its
-#: validation scenarios; the ant's are the setting measured on the ant by the AntMaze issue
-#: (uniform torques held 2-20 steps of 0.05 s).
-DURATION_DEFAULTS = {"car": {"min_steps": 8, "max_steps": 64}, "ant": {"min_steps": 2, "max_steps": 20}}
-DURATION_DEFAULTS["default"] = DURATION_DEFAULTS["car"]  # a robot of your own
-
-
+# Edge durations left at 0 take the robot's ``planner_defaults["rrt"]`` (ditree_envs.robots): the
+# car's tuned on its validation scenarios, the ant's measured by the AntMaze issue.
 def check_durations(cfg, resolved: bool = False) -> None:
     """``1 <= min_steps <= max_steps`` where both are set (0 = the robot's default)."""
     lo, hi = cfg.min_steps, cfg.max_steps
@@ -164,7 +152,7 @@ class OMPLRRT:
         check_durations(self.cfg)
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        cfg = resolve_robot_defaults(self.cfg, DURATION_DEFAULTS, problem.robot.name)
+        cfg = resolve_robot_defaults(self.cfg, "rrt", problem.robot.name)
         check_durations(cfg, resolved=True)
 
         def make(oc, si):
@@ -190,7 +178,7 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
     """
     deadline = Deadline(budget_s)  # the same budget rule as every planner (inf: until solved)
     t0 = deadline.start
-    cfg = resolve_robot_defaults(cfg, DURATION_DEFAULTS, problem.robot.name)
+    cfg = resolve_robot_defaults(cfg, "rrt", problem.robot.name)
     try:
         from ompl import base as ob
         from ompl import control as oc

@@ -34,7 +34,7 @@ from ditree_envs.problem import PlanningProblem
 from .base import PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
 from .nn import NearestNeighbors
-from .ompl_rrt import DURATION_DEFAULTS, check_durations
+from .ompl_rrt import check_durations
 from .samplers import UniformSampler
 from .tree import BackboneConfig, RRTBackbone, Tree
 
@@ -153,13 +153,6 @@ def ompl_sst_available() -> bool:
     return True
 
 
-#: Per-robot values of the tunables left unset: the car's tuned on its validation scenarios, the
-#: ant's the car's radii scaled by its 4 m cells (radii) and the ant's edge durations.
-ROBOT_DEFAULTS = {"car": {**DURATION_DEFAULTS["car"], "selection_radius": 0.2, "pruning_radius": 0.1},
-                  "ant": {**DURATION_DEFAULTS["ant"], "selection_radius": 0.8, "pruning_radius": 0.4}}
-ROBOT_DEFAULTS["default"] = ROBOT_DEFAULTS["car"]
-
-
 class SST:
     """Stable Sparse RRT: OMPL's where constructible, else the project's (see the module doc)."""
 
@@ -174,7 +167,7 @@ class SST:
             raise ValueError("SST keeps no partial edges; keep_valid_prefix must be False")
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
-        cfg = resolve_robot_defaults(self.cfg, ROBOT_DEFAULTS, problem.robot.name)
+        cfg = resolve_robot_defaults(self.cfg, "sst", problem.robot.name)
         check_durations(cfg, resolved=True)
         if cfg.selection_radius is None or cfg.pruning_radius is None:
             raise ValueError(f"no default SST radii for robot {problem.robot.name!r}; set "

@@ -114,3 +114,19 @@ class CarRobot:
 
 
 CAR = CarRobot()
+
+
+def scalar_hooks(robot: CarRobot, maze: Maze):
+    """The car's per-state hooks for OMPL (the registry's ``scalar_hooks``): one Euler step of
+    :func:`dynamics.step_scalar` and :meth:`CarRobot.collides_scalar`, on plain lists; the heading
+    (index 2) is an angle."""
+    step_scalar = dynamics.step_scalar
+    collides_scalar = robot.collides_scalar
+
+    def step(s, u):
+        return step_scalar(s, u[0], u[1])
+
+    def collides(s):
+        return collides_scalar(maze, s[0], s[1], s[2])
+
+    return step, collides, (2,)

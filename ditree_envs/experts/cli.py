@@ -7,8 +7,10 @@ Usage::
     ditree-dataset ant --episodes 500 --seed 0            # -> ditree/antmaze-train-expert-v0
     ditree-dataset stats ditree/carmaze-train-expert-v0 [--stats-dir DIR]
 
-One subcommand per robot (``car``, ``ant``); each is an entry of :data:`ROBOTS` with its own
-generator and the shared generation arguments, so another robot is one more entry. Datasets go
+One subcommand per registered robot with an expert generator (``car``, ``ant``): the robot's
+:attr:`~ditree_envs.robots.RobotSpec.expert` names its generator, help line, default episode
+length and own flags, and gets the shared generation arguments, so another robot needs no edit
+here, only an ``expert`` in its registry entry. Datasets go
 to ``$MINARI_DATASETS_PATH`` (default
 ``~/.minari/datasets``) and load with ``minari.load_dataset(id)``. The statistics (``stats.txt``
 and ``stats.png``) are written into the dataset's folder, and also into ``--stats-dir`` if given.
@@ -25,6 +27,7 @@ from pathlib import Path
 
 from ..maze import MapError, Maze
 from ..registration import CAR_MAX_STEPS
+from ..robots import get_robot, resolve, robot_names
 from ..scenarios import TRAIN_MAP
 
 
@@ -72,7 +75,8 @@ def _load_map(name: str) -> Maze:
                        f"{', '.join(builtin_map_names())}") from None
 
 
-def _run_car(args: argparse.Namespace) -> int:
+def run_car(args: argparse.Namespace) -> int:
+    """``ditree-dataset car``: the car spec's expert hook."""
     from tqdm import tqdm
 
     from . import dataset as ds
@@ -157,7 +161,8 @@ def _run_car(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_ant(args: argparse.Namespace) -> int:
+def run_ant(args: argparse.Namespace) -> int:
+    """``ditree-dataset ant``: the ant spec's expert hook."""
     from . import dataset as ds
     from .ant_expert import generate_ant_dataset
 
@@ -173,11 +178,15 @@ def _run_ant(args: argparse.Namespace) -> int:
     return 0
 
 
-#: robot name -> (help line, default map, default max steps, generator entry)
-ROBOTS: dict[str, tuple[str, str, int, Callable[[argparse.Namespace], int]]] = {
-    "car": ("expert CarMaze episodes (grid path + pure pursuit)", TRAIN_MAP, 1500, _run_car),
-    "ant": ("expert AntMaze episodes (cell-path waypoints + CPG trot gait)", TRAIN_MAP, 1000, _run_ant),
-}
+def add_ant_arguments(p: argparse.ArgumentParser) -> None:
+    """The ant's own flags (the ant spec's ``expert.add_arguments``)."""
+    p.add_argument("--noise", type=float, default=0.2,
+                   help="action noise std (default 0.2, D4RL/Minari 'diverse'; 0 for none)")
+
+
+def expert_robots() -> list[str]:
+    """The registered robots with an expert generator (one subcommand each)."""
+    return [r for r in robot_names() if get_robot(r).expert is not None]
 
 
 def _run_stats(args: argparse.Namespace) -> int:
@@ -222,14 +231,15 @@ def _remove_stale_temporaries() -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ditree-dataset", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(ROBOTS) + ",stats}")
-    for name, (help_line, default_map, max_steps, run) in ROBOTS.items():
-        p = sub.add_parser(name, help=help_line)
-        _add_generation_args(p, name, default_map, max_steps)
-        if name == "ant":
-            p.add_argument("--noise", type=float, default=0.2,
-                           help="action noise std (default 0.2, D4RL/Minari 'diverse'; 0 for none)")
-        p.set_defaults(run=run)
+    robots = expert_robots()
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(robots) + ",stats}")
+    for name in robots:
+        expert = get_robot(name).expert
+        p = sub.add_parser(name, help=expert.help)
+        _add_generation_args(p, name, get_robot(name).train_map or TRAIN_MAP, expert.max_steps)
+        if expert.add_arguments is not None:
+            resolve(expert.add_arguments)(p)
+        p.set_defaults(run=_lazy_run(expert.run))
     p = sub.add_parser("stats", help="print (and plot) the statistics of a dataset")
     p.add_argument("dataset_id")
     p.add_argument("--stats-dir", type=Path, default=None, help="write stats.txt and stats.png here")
@@ -237,11 +247,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _lazy_run(ref) -> Callable[[argparse.Namespace], int]:
+    """The expert hook ``ref`` ("module:function"), imported when the subcommand runs."""
+    def run(args: argparse.Namespace) -> int:
+        return resolve(ref)(args)
+    return run
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ditree-dataset``; returns the exit status."""
     args = build_parser().parse_args(argv)
     try:
-        if args.command in ROBOTS:
+        if args.command != "stats":
             _remove_stale_temporaries()
         return args.run(args)
     except CliError as exc:

@@ -42,8 +42,8 @@ if TYPE_CHECKING:
 FORMAT = "ditree-flow-policy"
 FORMAT_VERSION = 1
 
-#: What each robot's policy must look like: action size and local-map side.
-ROBOT_SHAPES = {"car": {"action_dim": 2, "map_size": 20}, "ant": {"action_dim": 8, "map_size": 16}}
+#: The network shapes a robot's policy must have, from its registered features' model defaults.
+SHAPE_KEYS = ("action_dim", "map_size")
 
 _REQUIRED = ("format", "format_version", "robot", "model_config", "normalization", "dataset_id",
              "training", "state_dict")
@@ -164,12 +164,13 @@ def check_metadata(path: Any, meta: dict[str, Any], robot: str | None = None) ->
     if missing:
         raise CheckpointError(f"{path} lacks the entries {missing}")
     if robot is not None and meta["robot"] != robot:
-        raise CheckpointError(f"{path} was trained for robot {meta['robot']!r}, not {robot!r}")
+        raise CheckpointError(f"{path} was trained for robot {meta['robot']!r}, not {robot!r}; use a "
+                              f"{robot} checkpoint (or plan with --robot {meta['robot']})")
     try:
         cfg = ModelConfig.from_dict(meta["model_config"])
     except (TypeError, KeyError, ValueError) as e:
         raise CheckpointError(f"{path} has an unreadable model_config: {e}") from e
-    shape = ROBOT_SHAPES.get(meta["robot"])
+    shape = _robot_shape(meta["robot"])
     if shape is not None:
         for key, want in shape.items():
             if getattr(cfg, key) != want:
@@ -210,12 +211,29 @@ def _check_weights(path: Any, state_dict: Any) -> None:
                                   "damaged or the training diverged")
 
 
+def _registered_features(robot: str):
+    """The robot's policy features, or None for a robot that is not registered or has none."""
+    from .features import robot_features
+
+    try:
+        return robot_features(robot)
+    except ValueError:
+        return None
+
+
+def _robot_shape(robot: str) -> dict[str, Any] | None:
+    """The :data:`SHAPE_KEYS` a registered robot's policy must have (None: not registered)."""
+    features = _registered_features(robot)
+    if features is None:
+        return None
+    return {k: features.model[k] for k in SHAPE_KEYS if k in features.model}
+
+
 def _check_features(path, robot: str, cfg: ModelConfig, normalization: Any) -> None:
     """The network's feature width must be what this ditree builds for the robot."""
-    from .features import FEATURES
     from .normalization import GOAL_SCALES
 
-    features = FEATURES.get(robot)
+    features = _registered_features(robot)
     if features is None or not isinstance(normalization, dict):
         return
     scales = normalization.get("goal_scales", GOAL_SCALES)

@@ -2,14 +2,17 @@
 
 One :class:`RobotFeatures` per robot is the single description that training
 (:mod:`planners.learning.data`, :mod:`planners.learning.train`) and planning
-(:class:`planners.learning.sampler.FlowSampler`) share, so the two build the same inputs:
+(:class:`planners.learning.sampler.FlowSampler`) share, so the two build the same inputs. Its
+values, and the function that computes the observation, are robot knowledge: they come from the
+robot's entry in the robot registry (:attr:`ditree_envs.robots.RobotSpec.features`, defined in
+``ditree_envs/car/spec.py`` and ``ditree_envs/ant/spec.py``). What the built-in robots' are, and why:
 
 * **car**: ``(v, D, delta)``, the 3 dynamic states (position and heading are left out, as in the
   paper; the map and the goal are in the car's frame). Mirror symmetry about the forward axis
   (``u_delta`` and ``delta`` flip sign). Goal distance scales 4 m (the 4 m map window) and 16 m.
 * **ant**: everything in the torso's yaw frame, so the policy is invariant to the ant's yaw:
   the 16 x 16 map turned with the yaw and the goal as ``(forward, left)`` of the torso
-  (:meth:`~ditree_envs.ant.robot.AntRobot.local_map` with ``yaw_frame``), and 29 values per
+  (the ant robot's ``local_map`` with ``yaw_frame``), and 29 values per
   state: torso height, the torso orientation relative to its yaw as "rot6d" (the first two
   columns of ``Rz(-yaw) R``, read from MuJoCo's (w, x, y, z) quaternion; the paper's code reads
   it as (x, y, z, w), FACTS §6), the 8 hinge angles, the torso's linear velocity turned into the
@@ -21,8 +24,8 @@ One :class:`RobotFeatures` per robot is the single description that training
   (the paper's code has no ant branch either). Goal distance scales 8 m (half the 16 m map
   window) and 32 m (maze scale).
 
-A robot's policy defaults (chunk length, map size) live here too, so ``ditree-train ant`` builds
-the ant's network without further flags.
+A robot's policy defaults (chunk length, map size) are part of its features too, so
+``ditree-train ant`` builds the ant's network without further flags.
 """
 
 from __future__ import annotations
@@ -33,32 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ditree_envs.local_map import to_heading_frame
-
-
-def _car_obs(states: np.ndarray) -> np.ndarray:
-    return np.asarray(states, dtype=np.float64)[..., 3:6]
-
-
-def quaternion_rot6d(q: np.ndarray) -> np.ndarray:
-    """``q[..., 4]`` as (w, x, y, z) -> the first two columns of its rotation matrix, ``[..., 6]``
-    (column-major: R00, R10, R20, R01, R11, R21). The quaternion need not be normalised."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
-                     2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], axis=-1)
-
-
-def _ant_obs(states: np.ndarray) -> np.ndarray:
-    s = np.asarray(states, dtype=np.float64)
-    r = quaternion_rot6d(s[..., 3:7])  # columns x = r[0:3], y = r[3:6] of R
-    yaw = np.arctan2(r[..., 1], r[..., 0])
-    # Rz(-yaw) R, column by column, and the linear velocity in the yaw frame
-    cols = [np.concatenate([to_heading_frame(r[..., k:k + 2], yaw), r[..., k + 2:k + 3]], axis=-1)
-            for k in (0, 3)]
-    v_yaw = to_heading_frame(s[..., 15:17], yaw)
-    return np.concatenate([s[..., 2:3], cols[0], cols[1], s[..., 7:15], v_yaw, s[..., 17:29]], axis=-1)
+from ditree_envs.robots import get_robot, resolve
 
 
 @dataclass(frozen=True)
@@ -129,27 +107,23 @@ class RobotFeatures:
         return ModelConfig(**{**self.model, "cond_dim": self.cond_dim, **overrides})
 
     def robot_object(self):
-        """The robot model (dynamics, bounds) from ``ditree_envs`` (the ant imports MuJoCo)."""
-        if self.robot == "car":
-            from ditree_envs.car.robot import CAR
-            return CAR
-        from ditree_envs.ant.robot import ANT
-        return ANT
+        """The robot model, from the robot registry (imported on first use: the ant's MuJoCo)."""
+        return get_robot(self.robot).make_robot()
 
 
-FEATURES: dict[str, RobotFeatures] = {
-    "car": RobotFeatures("car", 6, 3, (4.0, 16.0), 1, 2, _car_obs,
-                         model=dict(horizon=64, action_dim=2, map_size=20),
-                         execute_steps=8, val_max_steps=1000, mirror_p=0.5),
-    "ant": RobotFeatures("ant", 29, 29, (8.0, 32.0), -1, -1, _ant_obs,
-                         model=dict(horizon=16, action_dim=8, map_size=16, widths=(64, 128, 256)),
-                         execute_steps=2, val_max_steps=1000, mirror_p=0.0, yaw_frame=True),
-}
+def _features(robot: str) -> RobotFeatures:
+    spec = get_robot(robot)
+    if not spec.features:
+        raise ValueError(f"robot {robot!r} declares no policy features (RobotSpec.features)")
+    f = dict(spec.features)
+    return RobotFeatures(robot, _obs=resolve(f.pop("obs")), **f)
 
 
 def robot_features(robot: str) -> RobotFeatures:
-    """The :class:`RobotFeatures` of ``robot``; ValueError naming the known robots otherwise."""
+    """The :class:`RobotFeatures` of ``robot``, built from its registry entry
+    (:attr:`ditree_envs.robots.RobotSpec.features`); ValueError naming the registered robots
+    otherwise."""
     try:
-        return FEATURES[robot]
-    except KeyError:
-        raise ValueError(f"no policy features for robot {robot!r} (known: {sorted(FEATURES)})") from None
+        return _features(robot)
+    except KeyError as exc:  # UnknownRobotError is also a ValueError; keep the message
+        raise ValueError(str(exc)) from None

@@ -16,22 +16,29 @@ from typing import Any
 
 import numpy as np
 
+from ditree_envs.robots import find_robot, get_robot, robot_names
+
 from .checkpoint import CheckpointError
 from .features import robot_features
 from .policy import FlowPolicy
 
-SHIPPED = {"car": "carmaze.pt", "ant": "antmaze.pt"}
+
+def shipped_robots() -> list[str]:
+    """The registered robots whose spec names a checkpoint shipped in the package."""
+    return [r for r in robot_names() if get_robot(r).checkpoint]
 
 
 def default_checkpoint(robot: str = "car") -> Path:
-    """The checkpoint shipped inside the package for ``robot`` (``planners/checkpoints/``).
+    """The checkpoint shipped inside the package for ``robot`` (``planners/checkpoints/``, the
+    file its registry entry names: :attr:`ditree_envs.robots.RobotSpec.checkpoint`).
 
     Raises:
         CheckpointError: no checkpoint ships for this robot, or its file is missing.
     """
-    if robot not in SHIPPED:
-        raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {sorted(SHIPPED)})")
-    path = Path(str(resources.files("planners") / "checkpoints" / SHIPPED[robot]))
+    spec = find_robot(robot)
+    if spec is None or not spec.checkpoint:
+        raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {shipped_robots()})")
+    path = Path(str(resources.files("planners") / "checkpoints" / spec.checkpoint))
     if not path.is_file():
         raise CheckpointError(f"the shipped policy checkpoint {path} is missing; reinstall ditree or "
                               f"train one with `ditree-train {robot} --ship`")

@@ -1,6 +1,6 @@
 """``ditree-train``: fit the flow-matching policy to an expert Minari dataset.
 
-    ditree-train car|ant [--dataset ID] [--steps N] [--out DIR] [--ship]
+    ditree-train ROBOT [--dataset ID] [--steps N] [--out DIR] [--ship]     (ROBOT: car, ant, ...)
 
 Conditional flow matching (rectified flow: ``z_t = t a + (1 - t) eps``, target velocity
 ``a - eps``, MSE) with AdamW, a cosine learning-rate schedule after a linear warm-up, and EMA
@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ditree_envs.robots import get_robot, robot_names
+
 from .checkpoint import Checkpoint, atomic_save, load_checkpoint, read_payload, save_checkpoint
 from .data import ChunkDataset, load_minari_episodes, split_episodes
 from .features import robot_features
@@ -44,9 +46,6 @@ from .graph import export_graph, graph_path
 from .model import FlowNet, ModelConfig, parameter_count
 from .policy import FlowPolicy, Normalization, condition_features
 
-DEFAULT_DATASET = {"car": "ditree/carmaze-train-expert-v0", "ant": "ditree/antmaze-train-expert-v0"}
-SHIPPED_NAME = {"car": "carmaze.pt", "ant": "antmaze.pt"}
-ENV_PREFIX = {"car": "CarMaze", "ant": "AntMaze"}
 VALIDATION_SCENARIOS = ("ValSmall", "ValLarge", "ValXL")
 
 
@@ -126,7 +125,7 @@ def validation_problems(names=VALIDATION_SCENARIOS, robot: str = "car") -> dict[
 
     out = {}
     for name in names:
-        env = gym.make(f"{ENV_PREFIX[robot]}-{name}-v0").unwrapped
+        env = gym.make(get_robot(robot).env_id(name)).unwrapped
         env.reset(seed=0)
         out[name] = env.planning_problem()
     return out
@@ -409,16 +408,26 @@ def check_ship_target(dst: Path, force: bool) -> str | None:
 
 def shipped_path(robot: str) -> Path:
     """Where the checkpoint shipped inside the package lives (``planners/checkpoints/``)."""
-    return Path(__file__).resolve().parent.parent / "checkpoints" / SHIPPED_NAME[robot]
+    name = get_robot(robot).checkpoint or f"{robot}.pt"
+    return Path(__file__).resolve().parent.parent / "checkpoints" / name
+
+
+def trainable_robots() -> list[str]:
+    """The registered robots with policy features (``ditree-train ROBOT``)."""
+    return [r for r in robot_names() if get_robot(r).features]
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="ditree-train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("robot", choices=["car", "ant"], help="which robot's policy to train")
+    robots = trainable_robots()
+    p.add_argument("robot", nargs="?", choices=robots,
+                   help="which robot's policy to train (from the robot registry); or --robot")
+    p.add_argument("--robot", dest="robot_option", metavar="NAME", choices=robots, default=None,
+                   help="the robot, as an option (" + ", ".join(robots) + ")")
     p.add_argument("--dataset", default=None,
                    help="Minari dataset id (None: the robot's expert set, "
-                        + ", ".join(f"{r} {d}" for r, d in DEFAULT_DATASET.items()) + ")")
+                        + ", ".join(f"{r} {get_robot(r).dataset_id}" for r in robots) + ")")
     p.add_argument("--steps", type=int, default=TrainConfig.steps, help="total optimiser steps")
     p.add_argument("--out", type=Path, default=None, help="run folder (None: runs/<robot>_train)")
     p.add_argument("--batch-size", type=int, default=TrainConfig.batch_size, help="samples per step")
@@ -441,6 +450,11 @@ def main(argv: list[str] | None = None) -> int:
                    "checkpoint already shipped in the package")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    if args.robot and args.robot_option and args.robot != args.robot_option:
+        p.error(f"two robots given: {args.robot} and --robot {args.robot_option}")
+    args.robot = args.robot or args.robot_option
+    if args.robot is None:
+        p.error(f"name a robot ({', '.join(robots)})")
     dst = shipped_path(args.robot)
     if args.export is not None:
         if not args.export.is_file():
@@ -463,7 +477,9 @@ def main(argv: list[str] | None = None) -> int:
         p.exit(2, f"ditree-train: {why}\n")  # before training, not after
     torch.set_num_threads(1)
     features = robot_features(args.robot)
-    dataset_id = args.dataset or DEFAULT_DATASET[args.robot]
+    dataset_id = args.dataset or get_robot(args.robot).dataset_id
+    if not dataset_id:
+        p.exit(2, f"ditree-train: robot {args.robot!r} names no default dataset; pass --dataset\n")
     out = args.out or Path("runs") / f"{args.robot}_train"
     cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       validate_every=args.validate_every, checkpoint_every=args.checkpoint_every,

@@ -11,11 +11,12 @@ mujoco = pytest.importorskip("mujoco")
 pytest.importorskip("gymnasium_robotics")
 
 from ditree_envs.ant.robot import ANT  # noqa: E402
+from ditree_envs.ant.spec import quaternion_rot6d  # noqa: E402
 from ditree_envs.maze import Maze  # noqa: E402
 from ditree_envs.problem import PlanningProblem  # noqa: E402
 from planners.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from planners.learning.data import ChunkDataset, load_minari_episodes  # noqa: E402
-from planners.learning.features import quaternion_rot6d, robot_features  # noqa: E402
+from planners.learning.features import robot_features  # noqa: E402
 from planners.learning.policy import FlowPolicy, mirror  # noqa: E402
 from planners.learning.sampler import FlowSampler  # noqa: E402
 from planners.learning.train import TrainConfig, fit, rollout, validation_problems  # noqa: E402

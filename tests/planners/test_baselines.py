@@ -199,19 +199,17 @@ def test_uniform_sampler_shapes_and_hold(tiny):
 
 def test_settings_per_robot_and_user_values_win():
     from planners.base import resolve_robot_defaults
-    from planners.ditree import ROBOT_DEFAULTS as DITREE
     from planners.ditree import DiTreeConfig
-    from planners.ompl_rrt import DURATION_DEFAULTS, OMPLRRTConfig
-    from planners.sst import ROBOT_DEFAULTS as SST_DEFAULTS
+    from planners.ompl_rrt import OMPLRRTConfig
     from planners.sst import SSTConfig
 
-    ant = resolve_robot_defaults(OMPLRRTConfig(), DURATION_DEFAULTS, "ant")
+    ant = resolve_robot_defaults(OMPLRRTConfig(), "rrt", "ant")
     assert (ant.min_steps, ant.max_steps) == (2, 20)
-    car = resolve_robot_defaults(OMPLRRTConfig(max_steps=32), DURATION_DEFAULTS, "car")
+    car = resolve_robot_defaults(OMPLRRTConfig(max_steps=32), "rrt", "car")
     assert (car.min_steps, car.max_steps) == (8, 32)
-    own = resolve_robot_defaults(SSTConfig(selection_radius=0.0), SST_DEFAULTS, "my-robot")
+    own = resolve_robot_defaults(SSTConfig(selection_radius=0.0), "sst", "my-robot")
     assert own.selection_radius == 0.0 and own.pruning_radius == 0.1 and own.max_steps == 64
-    d = resolve_robot_defaults(DiTreeConfig(keep_valid_prefix=False), DITREE, "ant")
+    d = resolve_robot_defaults(DiTreeConfig(keep_valid_prefix=False), "ditree", "ant")
     assert d.keep_valid_prefix is False and d.execute_steps == 4 and d.edge_steps == 32
     with pytest.raises(ValueError, match="min_steps"):
         make_planner("rrt", min_steps=30, max_steps=20)
@@ -253,11 +251,11 @@ def test_a_user_value_equal_to_zero_is_not_a_robot_default():
     """A per-robot field is unset only at its declared default: DiTree's ``max_failures`` is None
     (the robot's default, car 2), so a user's 0 ("never retire") stands."""
     from planners.base import resolve_robot_defaults
-    from planners.ditree import ROBOT_DEFAULTS, DiTreeConfig
+    from planners.ditree import DiTreeConfig
 
-    assert resolve_robot_defaults(DiTreeConfig(), ROBOT_DEFAULTS, "car").max_failures == 2
-    assert resolve_robot_defaults(DiTreeConfig(max_failures=0), ROBOT_DEFAULTS, "car").max_failures == 0
-    assert resolve_robot_defaults(DiTreeConfig(), ROBOT_DEFAULTS, "ant").max_failures == 0
+    assert resolve_robot_defaults(DiTreeConfig(), "ditree", "car").max_failures == 2
+    assert resolve_robot_defaults(DiTreeConfig(max_failures=0), "ditree", "car").max_failures == 0
+    assert resolve_robot_defaults(DiTreeConfig(), "ditree", "ant").max_failures == 0
 
 
 @pytest.mark.parametrize("state_space,weight", [("realvector", 0.25), ("realvector", 0.3),

@@ -18,7 +18,7 @@ from planners.learning.features import robot_features
 from planners.learning.model import FlowNet, ModelConfig
 from planners.learning.normalization import Normalization
 from planners.learning.policy import FlowPolicy
-from planners.learning.sampler import SHIPPED, default_checkpoint
+from planners.learning.sampler import default_checkpoint, shipped_robots
 
 torch.set_num_threads(1)
 
@@ -92,7 +92,7 @@ def test_graph_refuses_a_wrong_robot_and_bad_metadata(tmp_path):
 
 
 def test_shipped_checkpoints_have_current_graphs():
-    for robot in SHIPPED:
+    for robot in shipped_robots():
         graph, why = graph_mod.open_graph(default_checkpoint(robot), robot=robot)
         assert graph is not None, f"{robot}: {why}; run `ditree-train {robot} --ship-from ...`"
 
