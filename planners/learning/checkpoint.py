@@ -165,7 +165,7 @@ def check_metadata(path: Any, meta: dict[str, Any], robot: str | None = None) ->
         raise CheckpointError(f"{path} lacks the entries {missing}")
     if robot is not None and meta["robot"] != robot:
         raise CheckpointError(f"{path} was trained for robot {meta['robot']!r}, not {robot!r}; use a "
-                              f"{robot} checkpoint (or plan with --robot {meta['robot']})")
+                              f"checkpoint trained for the {robot} (or plan with --robot {meta['robot']})")
     try:
         cfg = ModelConfig.from_dict(meta["model_config"])
     except (TypeError, KeyError, ValueError) as e:

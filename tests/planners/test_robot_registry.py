@@ -182,3 +182,16 @@ def test_policy_features_come_from_the_spec():
     assert f.cond_dim == 3 + 2 + 2 + 2
     with pytest.raises(ValueError, match="registered robots: car, ant"):
         robot_features("rover")
+
+
+def test_a_checkpoint_for_another_robot_is_refused_clearly():
+    from planners.learning.checkpoint import CheckpointError, load_checkpoint
+    from planners.learning.sampler import default_checkpoint
+
+    try:
+        path = default_checkpoint("car")
+    except CheckpointError:
+        pytest.skip("no shipped car checkpoint in this checkout")
+    with pytest.raises(CheckpointError, match="trained for robot 'car', not 'ant'; use a checkpoint "
+                                              "trained for the ant"):
+        load_checkpoint(path, robot="ant")
