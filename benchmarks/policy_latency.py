@@ -1,12 +1,14 @@
 """Latency of one flow-policy call per inference backend, on one CPU thread.
 
-    python -m benchmarks.policy_latency [--robot car|ant] [--checkpoint PATH] [--repeats N]
+    python -m benchmarks.policy_latency [--robot car|ant] [--checkpoint PATH ...] [--repeats N]
+        [--backends graph torch torchscript onnxruntime]
 
 Times ``FlowPolicy.predict_action`` end to end (features, network, un-normalisation, clipping)
-at batch 1, 16 and 64 for torch eager, TorchScript and ONNX Runtime, and prints the median
-milliseconds per call and per chunk. Uses the robot's shipped checkpoint when there is one, else
-a randomly initialised network of the robot's default size (the cost does not depend on the
-weights).
+at batch 1, 8 and 64 for each backend (the exported graph, torch eager, TorchScript and ONNX
+Runtime over an in-memory export), and prints the median milliseconds per call and per chunk,
+for each checkpoint given (several compare in one run, e.g. a flow model and its one-step
+student). Uses the robot's shipped checkpoint when none is given, else a randomly initialised
+network of the robot's default size (the cost does not depend on the weights).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-BATCHES = (1, 16, 64)
+BATCHES = (1, 8, 64)
 
 
 def _policy(checkpoint: str | None, backend: str, robot: str = "car"):
@@ -65,32 +67,34 @@ def measure(policy, batch: int, repeats: int) -> float:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robot", default="car", choices=["car", "ant"])
-    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--checkpoint", action="append", default=None,
+                   help="checkpoint(s) to time (repeatable; default: the robot's shipped one)")
     p.add_argument("--repeats", type=int, default=200)
-    p.add_argument("--backends", nargs="+", default=["torch", "torchscript", "onnxruntime"])
+    p.add_argument("--backends", nargs="+", default=["graph", "torch", "torchscript", "onnxruntime"])
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    from planners.learning.model import parameter_count
-
     print(f"torch {torch.__version__}, 1 thread; median of {args.repeats} calls")
     header = "backend      " + "".join(f"  B={b:<3} ms/call  ms/chunk" for b in BATCHES)
-    rows = []
-    for backend in args.backends:
-        try:
-            policy, source = _policy(args.checkpoint, backend, args.robot)
-        except ImportError as e:
-            print(f"{backend}: skipped ({e})")
+    for checkpoint in args.checkpoint or [None]:
+        rows, policy = [], None
+        for backend in args.backends:
+            try:
+                policy, source = _policy(checkpoint, backend, args.robot)
+            except ImportError as e:
+                print(f"{backend}: skipped ({e})")
+                continue
+            cells = []
+            for b in BATCHES:
+                t = measure(policy, b, args.repeats if b < 64 else max(20, args.repeats // 4))
+                cells.append(f"  {t * 1e3:>8.3f}   {t * 1e3 / b:>8.3f}")
+            rows.append(f"{backend:<13}" + "".join(cells))
+        if policy is None:
             continue
-        cells = []
-        for b in BATCHES:
-            t = measure(policy, b, args.repeats if b < 64 else max(20, args.repeats // 4))
-            cells.append(f"  {t * 1e3:>8.3f}   {t * 1e3 / b:>8.3f}")
-        rows.append(f"{backend:<13}" + "".join(cells))
-    print(f"policy: {source}, {parameter_count(policy.model):,} parameters, "
-          f"chunk {policy.horizon} x {policy.cfg.action_dim}, {policy.euler_steps} Euler step(s)")
-    print(header)
-    for r in rows:
-        print(r)
+        print(f"policy: {source}, {policy.cfg.architecture} network, chunk {policy.horizon} x "
+              f"{policy.cfg.action_dim}, {policy.euler_steps} Euler step(s)")
+        print(header)
+        for r in rows:
+            print(r)
     return 0
 
 

@@ -77,6 +77,21 @@ def _parse_value(text: str):
         return text
 
 
+def reporting_only(chosen: list[Scenario], robot: str) -> str | None:
+    """Why ``chosen`` must not be used to choose settings (scenarios on a test map, or from an
+    OOD suite or its seeds), or None when it may."""
+    test_maps = {sc.map_name for sc in scenario_split("test", robot=robot)}
+    bad = [sc.name for sc in chosen if sc.map_name in test_maps]
+    if bad:
+        return f"{bad} are on test maps; tune on the validation mazes only"
+    bad = ood_scenario_names(chosen)
+    if bad:
+        return (f"{bad} belong to an OOD suite (or are on maps generated from the OOD seeds "
+                f"{OOD_SEEDS[0]}-{OOD_SEEDS[1] - 1}); suites are for reporting, never for tuning: "
+                f"tune on the validation mazes or the generated validation split")
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("planner")
@@ -96,15 +111,9 @@ def main(argv: list[str] | None = None) -> int:
             chosen = read_scenario_file(a.scenario_file, split="tuning")
         except MapError as exc:
             ap.error(str(exc))
-        test_maps = {sc.map_name for sc in scenario_split("test", robot=a.robot)}
-        bad = [sc.name for sc in chosen if sc.map_name in test_maps]
-        if bad:
-            ap.error(f"{bad} in {a.scenario_file} are on test maps; tune on the validation mazes only")
-        bad = ood_scenario_names(chosen)
-        if bad:
-            ap.error(f"{bad} in {a.scenario_file} belong to an OOD suite (or are on maps generated from "
-                     f"the OOD seeds {OOD_SEEDS[0]}-{OOD_SEEDS[1] - 1}); suites are for reporting, "
-                     f"never for tuning: tune on the validation mazes or the generated validation split")
+        why = reporting_only(chosen, a.robot)
+        if why:
+            ap.error(f"{a.scenario_file}: {why}")
     else:
         bad = [s for s in a.scenarios if s in TEST_ORDER]
         if bad:

@@ -35,7 +35,7 @@ def test_a_scenario_file_on_a_test_map_is_refused(tmp_path, capsys):
         tune_baselines.main(["rrt", "--scenario-file", str(f), "--seeds", "1"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert f"['MyRace'] in {f} are on test maps" in err, err
+    assert f"{f}: ['MyRace'] are on test maps" in err, err
 
 
 def test_a_scenario_file_on_validation_maps_is_accepted(tmp_path):

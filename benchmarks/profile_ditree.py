@@ -1,0 +1,226 @@
+"""Where a tree planner's planning time goes, phase by phase, on validation scenarios.
+
+    python -m benchmarks.profile_ditree [--robot car|ant] [--planner ditree] [--seeds 3]
+        [--scenario-file FILE] [--budget 20] [--param KEY=VALUE ...]
+
+Runs the planner in this process (one thread) on the robot's validation scenarios (and the
+scenarios of ``--scenario-file``, e.g. a generated validation split from ``ditree-maps generate
+--seed 1000``) and times the leaf operations of every search by wrapping them:
+
+* ``local_map``: the policy's occupancy crops (``robot.local_map``);
+* ``features``: the rest of the policy's inputs (robot observation, relative goal, normalisation
+  and conditioning features);
+* ``network``: the velocity network (ONNX Runtime or torch);
+* ``propagation``: ``problem.propagate``, in the sampler (closed-loop chunks) and the tree;
+* ``collision``: ``problem.is_valid`` and ``problem.goal_reached``;
+* ``nearest_neighbour``: the nearest-neighbour index (queries, inserts, removals);
+* ``other``: what is left of the planning time (the tree's Python, target sampling, bookkeeping).
+
+The wrappers are installed only by this script; the planner's own code is not changed, and the
+wrappers' overhead (about a microsecond per call) lands in the phases. The planning time per
+trial is the planner's ``time_to_solution_s`` for solved trials and the budget otherwise; shares
+are of the summed planning time over all trials. Also printed: calls and rows per network call,
+and the per-row cost of each phase.
+
+Never run it on the test scenarios to choose settings; it refuses test maps like
+``benchmarks.tune_baselines``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import time
+from collections import defaultdict
+
+import numpy as np
+
+PHASES = ("local_map", "features", "network", "propagation", "collision", "nearest_neighbour", "other")
+
+
+class Profile:
+    """Seconds, calls and rows per phase, filled by :func:`instrument`'s wrappers."""
+
+    def __init__(self):
+        self.seconds = defaultdict(float)
+        self.calls = defaultdict(int)
+        self.rows = defaultdict(int)
+        self._depth = 0
+
+    def wrap(self, phase: str, fn, rows_of=None):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            if self._depth:  # a leaf called inside another leaf counts once, in the outer one
+                return fn(*args, **kwargs)
+            self._depth += 1
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds[phase] += time.perf_counter() - t0
+                self.calls[phase] += 1
+                if rows_of is not None:
+                    self.rows[phase] += rows_of(args, kwargs)
+                self._depth -= 1
+        return timed
+
+
+def _rows(i):
+    def count(args, kwargs):
+        a = args[i]
+        return int(np.asarray(a).shape[0]) if np.ndim(a) else 1
+    return count
+
+
+def instrument(profile: Profile) -> list[tuple[object, str, object]]:
+    """Wrap the leaf operations; returns what to restore with :func:`restore`."""
+    from ditree_envs.problem import PlanningProblem
+    from planners.learning import normalization, policy, sampler
+    from planners.learning.features import RobotFeatures
+    from planners.nn import NearestNeighbors
+
+    saved = []
+
+    def patch(owner, name, phase, rows_of=None):
+        fn = getattr(owner, name)
+        saved.append((owner, name, fn))
+        setattr(owner, name, profile.wrap(phase, fn, rows_of))
+
+    patch(PlanningProblem, "propagate", "propagation", _rows(1))
+    patch(PlanningProblem, "is_valid", "collision", _rows(1))
+    patch(PlanningProblem, "goal_reached", "collision", _rows(1))
+    for name in ("nearest", "add", "remove"):
+        patch(NearestNeighbors, name, "nearest_neighbour")
+    patch(RobotFeatures, "robot_obs", "features")
+    patch(policy, "condition_features", "features")
+    patch(sampler, "robot_features", "features")
+    # the map crop and the relative goal inside RobotFeatures.view
+    original_view = RobotFeatures.view
+
+    def view(self, robot, maze, states, targets):
+        kw = {"yaw_frame": True} if self.yaw_frame else {}
+        s = np.asarray(states, dtype=np.float64).reshape(-1, self.state_dim)
+        lm = profile.wrap("local_map", lambda: robot.local_map(maze, s, **kw))()
+        rg = profile.wrap("features", lambda: robot.relative_goal(s, targets, **kw))()
+        profile.rows["local_map"] += len(s)
+        return lm, rg
+
+    saved.append((RobotFeatures, "view", original_view))
+    RobotFeatures.view = view
+    # the network: the policy's velocity function, whichever backend
+    original_setup = policy.FlowPolicy._setup
+
+    def setup(self, cfg, norm, robot, euler_steps, backend, velocity):
+        original_setup(self, cfg, norm, robot, euler_steps, backend,
+                       profile.wrap("network", velocity, _rows(0)))
+
+    saved.append((policy.FlowPolicy, "_setup", original_setup))
+    policy.FlowPolicy._setup = setup
+    del normalization
+    return saved
+
+
+def restore(saved) -> None:
+    for owner, name, fn in reversed(saved):
+        setattr(owner, name, fn)
+
+
+def profile_planner(robot: str, planner_name: str, scenarios, seeds: int, budget_s: float,
+                    params: dict) -> tuple[Profile, list[dict]]:
+    """Plan every (scenario, seed) in this process under the wrappers; returns the profile and
+    one dict per trial (scenario, seed, solved, planning time, load time)."""
+    from benchmarks.trials import make_problem, trial_seed
+    from planners.base import make_planner, prepare_planner
+
+    prof = Profile()
+    saved = instrument(prof)
+    trials = []
+    try:
+        planner = make_planner(planner_name, **params)
+        for sc in scenarios:
+            for t in range(seeds):
+                seed = trial_seed(sc.name, t)
+                problem = make_problem(robot, sc, seed=seed)
+                prepare_planner(planner, problem)
+                before = {p: prof.seconds[p] for p in PHASES}
+                res = planner.plan(problem, budget_s, seed)
+                spent = res.time_to_solution_s if res.success else budget_s
+                trials.append({"scenario": sc.name, "seed": seed, "solved": bool(res.success),
+                               "planning_s": float(spent), "length_m": res.path_length_m,
+                               "uniform_rows": res.extra.get("uniform_rows"),
+                               "policy_rows": res.extra.get("policy_rows"),
+                               "phases": {p: prof.seconds[p] - before[p] for p in PHASES}})
+    finally:
+        restore(saved)
+    return prof, trials
+
+
+def summarise(prof: Profile, trials: list[dict]) -> str:
+    total = sum(t["planning_s"] for t in trials)
+    leaf = {p: sum(t["phases"][p] for t in trials) for p in PHASES if p != "other"}
+    leaf["other"] = max(0.0, total - sum(leaf.values()))
+    solved = sum(t["solved"] for t in trials)
+    times = np.array([t["planning_s"] if t["solved"] else np.inf for t in trials])
+    lines = [f"{len(trials)} trials, {solved} solved, median planning time {np.median(times):.3f} s, "
+             f"summed {total:.2f} s",
+             f"{'phase':<18} {'seconds':>8} {'share':>7} {'calls':>7} {'rows/call':>9} {'us/row':>8}"]
+    for p in PHASES:
+        calls, rows = prof.calls.get(p, 0), prof.rows.get(p, 0)
+        per_row = f"{1e6 * leaf[p] / rows:8.1f}" if rows else f"{'':>8}"
+        rpc = f"{rows / calls:9.1f}" if calls and rows else f"{'':>9}"
+        lines.append(f"{p:<18} {leaf[p]:8.3f} {100 * leaf[p] / max(total, 1e-12):6.1f}% {calls:7d} {rpc} {per_row}")
+    lines.append("")
+    lines.append(f"{'group':<12} {'trials':>6} {'solved':>6} {'median s':>9} {'mean s':>8} {'length m':>9}"
+                 f" {'uniform rows':>12}")
+    for group in sorted({_group(t["scenario"]) for t in trials}):
+        ts = [t for t in trials if _group(t["scenario"]) == group]
+        tt = np.array([t["planning_s"] if t["solved"] else np.inf for t in ts])
+        lengths = [t["length_m"] for t in ts if t["solved"]]
+        u = [t["uniform_rows"] / max(1, t["uniform_rows"] + t["policy_rows"]) for t in ts
+             if t["uniform_rows"] is not None]
+        lines.append(f"{group:<12} {len(ts):6d} {sum(t['solved'] for t in ts):6d} {np.median(tt):9.3f} "
+                     f"{np.mean([t['planning_s'] for t in ts]):8.3f} "
+                     f"{np.mean(lengths) if lengths else float('nan'):9.1f} "
+                     f"{(f'{100 * np.mean(u):11.0f}%') if u else '':>12}")
+    return "\n".join(lines)
+
+
+def _group(name: str) -> str:
+    """A generated map's family (``warehouse-s1000-0003`` -> warehouse), else "mazes"."""
+    head, sep, _ = name.partition("-s")
+    return head if sep else "mazes"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robot", default="car", choices=["car", "ant"])
+    p.add_argument("--planner", default="ditree")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--budget", type=float, default=20.0)
+    p.add_argument("--scenario-file", action="append", default=[],
+                   help="more scenarios (validation maps only), e.g. a generated validation split")
+    p.add_argument("--no-builtin", action="store_true", help="skip the robot's validation scenarios")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE")
+    args = p.parse_args(argv)
+
+    import onnxruntime  # noqa: F401  (imported before torch could be)
+
+    from benchmarks.tune_baselines import _parse_value, reporting_only
+    from ditree_envs.scenarios import read_scenario_file, scenario_split
+
+    scenarios = [] if args.no_builtin else list(scenario_split("validation", args.robot))
+    for f in args.scenario_file:
+        scenarios += read_scenario_file(f)
+    why = reporting_only(scenarios, args.robot)
+    if why:
+        p.error(why)
+    params = {k: _parse_value(v) for k, _, v in (kv.partition("=") for kv in args.param)}
+    prof, trials = profile_planner(args.robot, args.planner, scenarios, args.seeds, args.budget, params)
+    print(f"{args.planner} on {args.robot}, {len(scenarios)} scenarios x {args.seeds} seeds, "
+          f"budget {args.budget:g} s, params {params or 'default'}")
+    print(summarise(prof, trials))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
