@@ -246,11 +246,11 @@ def _check_features(path, robot: str, cfg: ModelConfig, normalization: Any) -> N
 
 def build_model(ckpt: Checkpoint) -> FlowNet:
     """The network of a checkpoint with its weights loaded (strictly: every tensor must fit)."""
-    from .model import FlowNet
+    from .model import build_network
 
     if ckpt.state_dict is None:
         raise CheckpointError(f"{ckpt.path or 'checkpoint'} was read without its weights")
-    model = FlowNet(ckpt.model_config)
+    model = build_network(ckpt.model_config)
     try:
         model.load_state_dict(ckpt.state_dict, strict=True)
     except RuntimeError as e:

@@ -10,6 +10,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 
+#: The network kinds a checkpoint may hold (:attr:`ModelConfig.architecture`).
+ARCHITECTURES = ("unet", "one-step")
+
+
 @dataclass
 class ModelConfig:
     """Shapes and widths of :class:`FlowNet` (stored in every checkpoint).
@@ -24,6 +28,12 @@ class ModelConfig:
         embed_dim: width of the map embedding, the time embedding and the fused condition.
         time_scale: the network sees ``time_scale * t`` for ``t`` in ``[0, 1]``.
         groups: GroupNorm groups.
+        architecture: ``"unet"``, the flow-matching velocity network (:class:`FlowNet`), or
+            ``"one-step"``, a compact network distilled from one (:class:`OneStepNet`,
+            :mod:`planners.learning.distill`) that maps the noise straight to the chunk: it is
+            exported with the same inputs and returns the velocity of the one Euler step that
+            lands on its prediction, so it runs with ``euler_steps=1`` only.
+        student_hidden / student_layers: width and depth of the one-step network's MLP.
     """
 
     horizon: int = 64
@@ -35,6 +45,13 @@ class ModelConfig:
     embed_dim: int = 128
     time_scale: float = 100.0
     groups: int = 8
+    architecture: str = "unet"
+    student_hidden: int = 256
+    student_layers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {self.architecture!r}; choose from {', '.join(ARCHITECTURES)}")
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import ModelConfig
 
-__all__ = ["FlowNet", "ModelConfig", "parameter_count"]
+__all__ = ["FlowNet", "ModelConfig", "OneStepNet", "build_network", "parameter_count"]
 
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
@@ -142,6 +142,44 @@ class FlowNet(nn.Module):
             if j < len(self.upsample):
                 h = self.upsample[j](h)
         return self.out(h).transpose(1, 2)
+
+
+class OneStepNet(nn.Module):
+    """A compact one-step policy with :class:`FlowNet`'s interface, distilled from a flow model.
+
+    It maps the starting noise ``x[B, T, m]`` and the condition straight to the chunk the flow
+    model would reach, ``x1 = MLP([map embedding, cond, x])``: a small map CNN (``map_channels``
+    and ``embed_dim``, typically a quarter of the teacher's) and an MLP of ``student_layers``
+    hidden layers of ``student_hidden`` units, about a twentieth of the UNet's multiply-adds.
+    ``forward`` returns ``x1 - x``, the velocity of the single Euler step from ``t = 0`` that
+    lands on ``x1``, so the sampler, the exported graph and its inputs are the same as for a
+    flow model (``t`` is accepted and ignored; only ``euler_steps = 1`` is meaningful).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        e = cfg.embed_dim
+        self.map_encoder = MapEncoder(cfg.map_size, cfg.map_channels, e, cfg.groups)
+        width = e + cfg.cond_dim + cfg.horizon * cfg.action_dim
+        layers: list[nn.Module] = []
+        for _ in range(cfg.student_layers):
+            layers += [nn.Linear(width, cfg.student_hidden), nn.SiLU()]
+            width = cfg.student_hidden
+        layers.append(nn.Linear(width, cfg.horizon * cfg.action_dim))
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, local_map: torch.Tensor,
+                cond: torch.Tensor) -> torch.Tensor:
+        B = x.shape[0]
+        h = torch.cat([self.map_encoder(local_map), cond, x.reshape(B, -1)], dim=-1)
+        x1 = self.mlp(h).reshape(x.shape)
+        return x1 - x + 0.0 * t[:, None, None]  # t keeps its graph input; it does not change v
+
+
+def build_network(cfg: ModelConfig) -> nn.Module:
+    """The network of ``cfg.architecture``: :class:`FlowNet` or :class:`OneStepNet`."""
+    return OneStepNet(cfg) if cfg.architecture == "one-step" else FlowNet(cfg)
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -131,6 +131,9 @@ class FlowPolicy:
                velocity) -> None:
         if euler_steps < 1:
             raise ValueError(f"euler_steps must be >= 1, got {euler_steps}")
+        if cfg.architecture == "one-step" and euler_steps != 1:
+            raise ValueError(f"a one-step (distilled) policy maps noise to actions in one step; "
+                             f"euler_steps must be 1, got {euler_steps}")
         self.cfg = cfg
         self.norm = norm
         self.robot = robot

@@ -1,0 +1,106 @@
+"""The one-step student (:class:`OneStepNet`) and its distillation (:mod:`planners.learning.distill`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from planners.learning.checkpoint import (  # noqa: E402
+    Checkpoint,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
+from planners.learning.config import ModelConfig  # noqa: E402
+from planners.learning.distill import Rollouts, fit, main, student_config  # noqa: E402
+from planners.learning.model import OneStepNet, build_network  # noqa: E402
+from planners.learning.policy import FlowPolicy  # noqa: E402
+from planners.learning.sampler import default_checkpoint  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    torch.set_num_threads(1)
+    return load_checkpoint(default_checkpoint("car"), robot="car")
+
+
+@pytest.fixture(scope="module")
+def synthetic(teacher):
+    """Rows whose 'teacher' chunk is a fixed function of the condition and the map."""
+    cfg = teacher.model_config
+    rng = np.random.default_rng(0)
+    n = 3000
+    x = rng.standard_normal((n, cfg.horizon, cfg.action_dim)).astype(np.float32)
+    maps = (rng.random((n, cfg.map_size, cfg.map_size)) < 0.3).astype(np.uint8)
+    cond = rng.standard_normal((n, cfg.cond_dim)).astype(np.float32)
+    ramp = np.linspace(-1, 1, cfg.horizon, dtype=np.float32)[None, :, None]
+    x1 = np.tanh(cond[:, :1, None] * ramp + maps[:, :1, :1].astype(np.float32) - 0.3 + 0.05 * x)
+    return Rollouts(x, maps, cond, x1.astype(np.float32))
+
+
+def test_a_one_step_network_lands_on_its_prediction_whatever_t(teacher):
+    cfg = student_config(teacher.model_config)
+    assert cfg.architecture == "one-step" and isinstance(build_network(cfg), OneStepNet)
+    net = OneStepNet(cfg).eval()
+    x = torch.randn(3, cfg.horizon, cfg.action_dim)
+    m, c = torch.randn(3, cfg.map_size, cfg.map_size), torch.randn(3, cfg.cond_dim)
+    with torch.no_grad():
+        v0, v1 = net(x, torch.zeros(3), m, c), net(x, torch.ones(3), m, c)
+    assert v0.shape == x.shape
+    torch.testing.assert_close(v0, v1)
+    # far fewer weights than the flow model it replaces
+    teacher_params = sum(t.numel() for t in teacher.state_dict.values())
+    assert sum(p.numel() for p in net.parameters()) < teacher_params / 4
+
+
+def test_fitting_learns_the_teachers_function(teacher, synthetic):
+    cfg = student_config(teacher.model_config)
+    model, record = fit(synthetic, cfg, minutes=2.0, head_steps=16, head_weight=4.0, batch=256,
+                        max_steps=300, log=lambda *_: None)
+    first, last = record["history"][0][3], record["history"][-1][3]
+    assert record["steps"] == 300 and record["held_out_rows"] == 150
+    baseline = float(np.mean(synthetic.x1 ** 2))  # predicting zeros
+    assert last < 0.5 * baseline and last <= first, (first, last, baseline)
+
+
+def test_a_student_checkpoint_plans_through_its_graph_and_agrees_with_torch(tmp_path, teacher):
+    cfg = student_config(teacher.model_config)
+    net = OneStepNet(cfg)
+    ckpt = Checkpoint(robot="car", model_config=cfg, normalization=teacher.normalization,
+                      state_dict=net.state_dict(), dataset_id=teacher.dataset_id, training={})
+    path = save_checkpoint(ckpt, tmp_path / "student.pt", graph=True)
+    graph = FlowPolicy.from_checkpoint(path, robot="car", backend="graph")
+    eager = FlowPolicy.from_checkpoint(path, robot="car", backend="torch")
+    assert graph.cfg.architecture == "one-step" and graph.backend == "graph"
+    rng = np.random.default_rng(3)
+    obs = {"local_map": (rng.random((5, cfg.map_size, cfg.map_size)) < 0.3).astype(np.float32),
+           "robot_obs": rng.normal(size=(5, 3)), "prev_action": rng.normal(size=(5, 2)),
+           "rel_goal": rng.normal(size=(5, 2)) * 3}
+    noise = rng.standard_normal((5, cfg.horizon, cfg.action_dim))
+    np.testing.assert_allclose(graph.predict_action(obs, noise=noise), eager.predict_action(obs, noise=noise),
+                               atol=1e-4)
+    with pytest.raises(ValueError, match="euler_steps must be 1"):
+        FlowPolicy.from_checkpoint(path, robot="car", euler_steps=4)
+    from planners import make_planner
+
+    with pytest.raises(ValueError, match="euler_steps must be 1"):
+        make_planner("ditree", checkpoint=str(path), euler_steps=2)._backbone("car")
+
+
+def test_an_unknown_architecture_is_a_clear_error(tmp_path, teacher):
+    with pytest.raises(ValueError, match="unknown architecture 'transformer'"):
+        ModelConfig(architecture="transformer")
+    payload = Checkpoint(robot="car", model_config=teacher.model_config, normalization=teacher.normalization,
+                         state_dict=teacher.state_dict, dataset_id="", training={}).to_payload()
+    payload["model_config"]["architecture"] = "transformer"
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="unreadable model_config.*transformer"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_distillation_refuses_maps_outside_the_training_seeds(tmp_path):
+    with pytest.raises(ValueError, match="outside the training range"):
+        main(["car", "--out", str(tmp_path / "s.pt"), "--seed", "1000", "--maps", "2"])
+    assert not (tmp_path / "s.pt").exists()
