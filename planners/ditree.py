@@ -40,7 +40,7 @@ from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param, resolve_robot_defaults
 from .checks import Ranges, check_file
-from .samplers import MixtureSampler, UniformSampler
+from .samplers import AdaptiveSampler, MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
 
@@ -64,14 +64,27 @@ class DiTreeConfig(BackboneConfig):
     uniform_fraction: float = param(0.0, "share of expansions that use uniform random actions "
                                          "(held 8 steps) instead of the policy")
     checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
+    proposal: str = param("policy", "where expansions get their actions: 'policy' (every row; "
+                                    "uniform_fraction mixes in a fixed share of uniform rows) or "
+                                    "'adaptive' (per region, a bandit between the policy and "
+                                    "uniform actions on how often each one's edges are kept)")
+    adaptive_region_m: float = param(2.0, "side of an adaptive proposal's regions [m]")
+    adaptive_bonus: float = param(0.15, "how much more often uniform edges must be kept in a region "
+                                        "before the adaptive proposal prefers them to the policy")
 
     RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "diffusion_goal_bias": (0.0, 1.0),
                                 "uniform_fraction": (0.0, 1.0), "edge_steps": (0, None),
-                                "execute_steps": (0, None), "euler_steps": (1, None)}
+                                "execute_steps": (0, None), "euler_steps": (1, None),
+                                "adaptive_region_m": (1e-3, None), "adaptive_bonus": (-1.0, 1.0)}
+    PROPOSALS: ClassVar[tuple[str, ...]] = ("policy", "adaptive")
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_file(self, "checkpoint")
+        if self.proposal not in self.PROPOSALS:
+            raise ValueError(f"proposal must be one of {', '.join(self.PROPOSALS)}, got {self.proposal!r}")
+        if self.proposal == "adaptive" and self.uniform_fraction > 0:
+            raise ValueError("proposal='adaptive' chooses the uniform share itself; leave uniform_fraction at 0")
 
 
 class DiTree:
@@ -94,7 +107,10 @@ class DiTree:
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
             self._backend = sampler.policy.backend
-            if c.uniform_fraction > 0:
+            if c.proposal == "adaptive":
+                sampler = AdaptiveSampler(sampler, UniformSampler(c.edge_steps, hold=8),
+                                          region_m=c.adaptive_region_m, policy_bonus=c.adaptive_bonus)
+            elif c.uniform_fraction > 0:
                 uniform = UniformSampler(c.edge_steps, hold=8)
                 sampler = MixtureSampler(sampler, uniform, c.uniform_fraction)
             self._backbones[robot] = RRTBackbone(sampler, c, implementation="ditree RRT + flow policy")
@@ -110,6 +126,8 @@ class DiTree:
         before the budget starts and is reported in ``extra["policy_load_s"]``."""
         backbone = self._backbone(problem.robot.name)
         result = backbone.run(problem, budget_s, seed)
+        if isinstance(backbone.sampler, AdaptiveSampler):
+            result.extra["policy_rows"], result.extra["uniform_rows"] = map(int, backbone.sampler.arm_counts)
         result.extra["policy_load_s"] = self._load_s[problem.robot.name]
         result.extra["policy_backend"] = self._backend
         return result

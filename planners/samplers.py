@@ -91,3 +91,83 @@ def _subset(context, mask: np.ndarray):
         return None
     from dataclasses import replace
     return replace(context, nodes=np.asarray(context.nodes)[mask])
+
+
+@dataclass
+class AdaptiveSampler:
+    """A two-armed bandit per region between a learned ``policy`` sampler and ``uniform`` actions.
+
+    Each row's arm is chosen by Thompson sampling on how often that arm's expansions from the
+    same region were kept by the tree (not dropped on a collision). A region is a square of
+    ``region_m`` metres around the expanded node's position; its counts are pulled towards the
+    arm's rate over the whole tree by ``prior`` pseudo-counts, so a new region starts from what
+    the arm has done elsewhere. The policy is preferred by ``policy_bonus``: a uniform row is
+    only chosen where uniform edges are kept clearly more often, because uniform edges make
+    longer, wigglier paths (docs/planners.md). In corridors, where uniform edges hit walls, the
+    policy keeps nearly every row; where the policy keeps proposing a blocked edge (open floors
+    with boxes, unlike its training corridors), uniform expansions take over locally.
+
+    The tree reports each row's outcome through :meth:`feedback` (see
+    :class:`planners.tree.ActionSampler`). Both samplers must return edges of the same length.
+    ``arm_counts`` records the rows per arm for the result's ``extra``.
+    """
+
+    policy: object
+    uniform: object
+    region_m: float = 2.0
+    prior: float = 4.0
+    policy_bonus: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.region_m <= 0 or self.prior < 0:
+            raise ValueError(f"region_m must be > 0 and prior >= 0, got {self.region_m}, {self.prior}")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every count (the tree calls it at the start of each search)."""
+        self._kept: dict[tuple, np.ndarray] = {}
+        self._tried: dict[tuple, np.ndarray] = {}
+        self._global = np.ones((2, 2))  # [arm, (kept, tried)]: a Beta(1, 1) start per arm
+        self._pending: tuple[np.ndarray, list] | None = None
+        self.arm_counts = np.zeros(2, dtype=np.int64)
+
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
+               rng: np.random.Generator, context=None):
+        K = len(states)
+        cells = np.floor(problem.robot.position(states) / self.region_m).astype(np.int64)
+        keys = [tuple(c) for c in cells]
+        g = self._global[:, 0] / self._global[:, 1]
+        kept = np.array([self._kept.get(k, (0.0, 0.0)) for k in keys], dtype=np.float64).reshape(K, 2)
+        tried = np.array([self._tried.get(k, (0.0, 0.0)) for k in keys], dtype=np.float64).reshape(K, 2)
+        a = 1.0 + kept + self.prior * g[None, :]
+        b = 1.0 + (tried - kept) + self.prior * (1.0 - g[None, :])
+        draw = rng.beta(a, b)
+        use_uniform = draw[:, 1] > draw[:, 0] + self.policy_bonus
+        self._pending = (use_uniform, keys)
+        self.arm_counts += [int((~use_uniform).sum()), int(use_uniform.sum())]
+        if not use_uniform.any():
+            return self.policy.sample(problem, states, targets, rng=rng, context=context)
+        if use_uniform.all():
+            return self.uniform.sample(problem, states, targets, rng=rng, context=context)
+        p = self.policy.sample(problem, states[~use_uniform], targets[~use_uniform], rng=rng,
+                               context=_subset(context, ~use_uniform))
+        u = self.uniform.sample(problem, states[use_uniform], targets[use_uniform], rng=rng,
+                                context=_subset(context, use_uniform))
+        out = np.empty((K,) + p.shape[1:])
+        out[~use_uniform] = p
+        out[use_uniform] = u
+        return out
+
+    def feedback(self, kept: np.ndarray) -> None:
+        """The outcome of the rows of the last :meth:`sample`: ``kept[K]`` True where the edge
+        (or its kept prefix) entered the tree or reached the goal."""
+        if self._pending is None:
+            return
+        use_uniform, keys = self._pending
+        self._pending = None
+        for arm, key, ok in zip(use_uniform.astype(int), keys, np.asarray(kept, dtype=bool)):
+            k = self._kept.setdefault(key, np.zeros(2))
+            t = self._tried.setdefault(key, np.zeros(2))
+            k[arm] += ok
+            t[arm] += 1
+            self._global[arm] += (ok, 1)

@@ -164,6 +164,10 @@ class ActionSampler(Protocol):
 
         May instead return ``(actions[K, T, m], lengths[K])`` to give each row its own edge
         length (the first ``lengths[k]`` steps of row ``k`` are used).
+
+        A sampler may also define ``feedback(kept[K])``, called after each batch with True
+        where the row's edge entered the tree (or reached the goal), and ``reset()``, called
+        at the start of each search (an adaptive sampler learns from these).
         """
 
 
@@ -320,6 +324,9 @@ class RRTBackbone:
         timer = PhaseTimer()
         tree = Tree(problem.start, problem.action_dim, cfg.store_edge_states)
         self.reset(problem, tree)
+        if hasattr(self.sampler, "reset"):
+            self.sampler.reset()
+        feedback = getattr(self.sampler, "feedback", None)
         K = cfg.batch_size
         iterations = 0
         best_cost = float("inf")   # the best solution so far (its actions are copied: SST may
@@ -352,6 +359,7 @@ class RRTBackbone:
                 run_length = np.cumsum(np.sqrt(((xy[:, 1:] - xy[:, :-1]) ** 2).sum(axis=-1)), axis=1)
             iterations += K
             done = False
+            kept = np.zeros(K, dtype=bool)
             for k in range(K):
                 fb, fg = int(first_bad[k]), int(first_goal[k])
                 goal = fg < fb
@@ -364,6 +372,7 @@ class RRTBackbone:
                 else:
                     self.record_failure(int(nodes[k]))
                     continue
+                kept[k] = True
                 with timer("nearest_neighbour"):
                     i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(),
                                     float(run_length[k, L - 1]), goal)
@@ -374,6 +383,8 @@ class RRTBackbone:
                     if self.stop_on_goal():
                         done = True
                         break
+            if feedback is not None:
+                feedback(kept)
             if done:
                 break
 

@@ -109,6 +109,27 @@ def test_uniform_fraction_sends_a_share_of_the_expansions_to_uniform_actions():
     assert calls[0.5]["policy"] > 0 and calls[0.5]["uniform"] > 0
 
 
+def test_the_adaptive_proposal_plans_valid_paths_and_counts_its_rows():
+    from planners.samplers import AdaptiveSampler
+
+    problem = _problem(ELL, (1, 1), 0.0, (4, 4))
+    planner = make_planner("ditree", proposal="adaptive")
+    assert isinstance(planner._backbone("car").sampler, AdaptiveSampler)
+    solved = 0
+    for seed in range(6):
+        r = planner.plan(problem, budget_s=3.0, seed=seed)
+        assert r.extra["policy_rows"] + r.extra["uniform_rows"] == r.iterations
+        assert r.params["proposal"] == "adaptive"
+        if r.success:
+            _check_path(problem, r)
+            solved += 1
+    assert solved >= 5, f"adaptive ditree solved {solved}/6"
+    with pytest.raises(ValueError, match="proposal must be one of policy, adaptive, got 'bandit'"):
+        make_planner("ditree", proposal="bandit")
+    with pytest.raises(ValueError, match="leave uniform_fraction at 0"):
+        make_planner("ditree", proposal="adaptive", uniform_fraction=0.2)
+
+
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
     for name in ("ditree", "dp"):  # refused when built, before any trial or plan

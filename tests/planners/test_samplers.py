@@ -92,3 +92,60 @@ def test_fraction_zero_and_one_use_one_sampler(problem, fraction, calls):
 def test_a_fraction_outside_zero_one_is_refused(fraction):
     with pytest.raises(ValueError, match="mixture fraction"):
         MixtureSampler(_Recorder(0.0), _Recorder(1.0), fraction)
+
+
+# --- the adaptive proposal ------------------------------------------------------------------------
+def _two_regions(k: int) -> np.ndarray:
+    """``k`` rows at x = 0.5 (region 0) and ``k`` at x = 4.5 (region 2 with 2 m regions)."""
+    s = np.zeros((2 * k, CAR.state_dim))
+    s[k:, 0] = 4.5
+    s[:k, 0] = 0.5
+    return s
+
+
+def _run_bandit(problem, sampler, rounds: int, kept_by) -> np.ndarray:
+    """Drive ``sampler`` for ``rounds`` batches; ``kept_by(arm_label, x)`` says whether the tree
+    kept a row. Returns the share of uniform rows per region over the last quarter of the rounds."""
+    rng = np.random.default_rng(1)
+    late = np.zeros((2, 2))
+    for r in range(rounds):
+        states = _two_regions(8)
+        out = sampler.sample(problem, states, states.copy(), rng=rng)
+        label = out[:, 0, 0]
+        sampler.feedback(np.array([kept_by(lab, x) for lab, x in zip(label, states[:, 0])]))
+        if r >= 3 * rounds // 4:
+            for region, x in enumerate((0.5, 4.5)):
+                rows = states[:, 0] == x
+                late[region] += ((label[rows] == 1.0).sum(), rows.sum())
+    return late[:, 0] / late[:, 1]
+
+
+def test_the_adaptive_proposal_learns_per_region_which_arm_expands(problem):
+    from planners.samplers import AdaptiveSampler
+
+    sampler = AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=2.0, prior=2.0, policy_bonus=0.1)
+    # region 0 (x = 0.5) is a corridor: only the policy's edges survive; region 2 (x = 4.5) is an
+    # open floor where the policy's edges keep hitting a box and uniform edges are kept
+    share = _run_bandit(problem, sampler, 200, lambda arm, x: (arm == 0.0) == (x < 2.0))
+    assert share[0] < 0.1, share   # the corridor keeps the policy
+    assert share[1] > 0.8, share   # the open floor goes uniform
+    assert sampler.arm_counts.sum() == 200 * 16
+
+
+def test_the_adaptive_proposal_keeps_the_policy_where_both_arms_are_kept(problem):
+    from planners.samplers import AdaptiveSampler
+
+    sampler = AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=2.0, policy_bonus=0.15)
+    share = _run_bandit(problem, sampler, 100, lambda arm, x: True)
+    assert (share < 0.05).all(), share  # equal rates: the bonus keeps the policy's path quality
+
+
+def test_the_adaptive_proposal_forgets_at_reset(problem):
+    from planners.samplers import AdaptiveSampler
+
+    sampler = AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=2.0, prior=2.0, policy_bonus=0.1)
+    _run_bandit(problem, sampler, 100, lambda arm, x: arm == 1.0)
+    sampler.reset()
+    assert sampler.arm_counts.sum() == 0 and not sampler._tried
+    with pytest.raises(ValueError, match="region_m"):
+        AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=0.0)
