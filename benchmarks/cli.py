@@ -4,6 +4,7 @@
     ditree-bench report DIR                 tables, curves and an HTML page from DIR/results.csv
     ditree-bench export DIR --ompl-log F    the results as OMPL benchmark logs (Planner Arena)
     ditree-bench list                       registered planners and built-in scenarios
+    ditree-bench track DIR                  execute DIR's solved paths on perturbed robots
 
 With no arguments it runs a short default (:data:`DEFAULT_PLANNERS` that are available on
 :data:`DEFAULT_SCENARIOS`, :data:`DEFAULT_TRIALS` trials, :data:`DEFAULT_TIME_LIMIT_S` s each)
@@ -29,7 +30,7 @@ DEFAULT_SCENARIOS = ("Race", "Corridor", "Warehouse1")
 DEFAULT_TRIALS = 2
 DEFAULT_TIME_LIMIT_S = 10.0
 DEFAULT_WORKERS = max(1, min(2, os.cpu_count() or 1))
-SUBCOMMANDS = ("run", "report", "export", "list")
+SUBCOMMANDS = ("run", "report", "export", "list", "track")
 
 
 class UsageError(Exception):
@@ -93,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a benchmark (the default)",
                          description="Run planners x scenarios x trials, one process per trial.")
     _add_run_args(run)
-    parser.epilog = ("Subcommands: run (default), report DIR, export DIR --ompl-log FILE, list.\n"
+    parser.epilog = ("Subcommands: run (default), report DIR, export DIR --ompl-log FILE, list, track DIR.\n"
                      "With no subcommand, the options are those of 'run':\n\n" + run.format_help())
     rep = sub.add_parser("report", help="tables, curves and an HTML page from a results folder")
     rep.add_argument("dir", metavar="DIR")
@@ -103,6 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("dir", metavar="DIR")
     exp.add_argument("--ompl-log", required=True, metavar="FILE",
                      help="log file to write (one per scenario, FILE-stem.<scenario>.log, when several)")
+    from .tracking import add_track_parser
+    add_track_parser(sub)
     lst = sub.add_parser("list", help="registered planners and built-in scenarios")
     lst.add_argument("--robot", default="car")
     lst.add_argument("--plugin", action="append", metavar="MODULE", default=[])
@@ -350,6 +353,16 @@ def cmd_list(args) -> int:
     return 0
 
 
+def cmd_track(args) -> int:
+    from .store import StoreError
+    from .tracking import TrackError
+    from .tracking import cmd_track as track
+    try:
+        return track(args)
+    except (TrackError, StoreError) as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _show_store_warnings(command: str) -> None:
     """Print a :class:`~benchmarks.store.StoreWarning` (lines of results.csv that were dropped)
     as one plain line, every time; other warnings as usual."""
@@ -373,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["run", *argv]
     parser = build_parser()
     args = parser.parse_args(argv)
-    command = {"run": cmd_run, "report": cmd_report, "export": cmd_export, "list": cmd_list}[args.command]
+    command = {"run": cmd_run, "report": cmd_report, "export": cmd_export, "list": cmd_list,
+               "track": cmd_track}[args.command]
     try:
         with warnings.catch_warnings():
             _show_store_warnings(args.command)

@@ -586,6 +586,8 @@ def build_report(out_dir: str | Path, reference: str = "rrt") -> Report:
     for robot in robots:
         sections += _robot_sections(robot, trials[trials["robot"] == robot], reference, figures,
                                     out_dir / "plots", order)
+    from .tracking import tracking_sections
+    sections += tracking_sections(out_dir)
     info = _run_info(out_dir)
     if info is not None:
         sections.append(info)

@@ -178,6 +178,7 @@ class MazeWorldReplay:
         reach_past_disc: the env steps at which that reach exceeded the torso disc, as runs
             ``(first, last)`` of consecutive steps (the start pose is one: its legs are straight).
         disc_radius_m: the torso disc of the collision check.
+        states: ``[steps+1, 29]`` the replayed states at each env step (up to the contact).
     """
 
     steps: int
@@ -188,6 +189,7 @@ class MazeWorldReplay:
     max_reach_m: float
     reach_past_disc: list[tuple[int, int]]
     disc_radius_m: float
+    states: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -224,12 +226,13 @@ def _is_ant(problem: PlanningProblem) -> bool:
 class _AntWorld:
     """The maze world's MuJoCo model with the ant's and the walls' geom ids."""
 
-    def __init__(self, maze):
+    def __init__(self, maze, model=None):
         import mujoco
 
         from ditree_envs.ant.robot import AntRobot
 
-        self.model = model = AntRobot(maze).model  # the env's world, solver warm start off
+        # the env's world, solver warm start off (or a model of it with other parameters)
+        self.model = model = AntRobot(maze).model if model is None else model
         torso = model.body("torso").id
         on_ant = model.body_rootid[model.geom_bodyid] == torso
         self.ant = np.flatnonzero(on_ant)
@@ -271,8 +274,15 @@ def _ant_world(maze) -> _AntWorld:
     return _AntWorld(maze)
 
 
+def maze_world(maze, model=None) -> _AntWorld:
+    """The maze world of ``maze`` for :func:`replay_ant_in_maze_world`; ``model`` replaces its
+    MuJoCo model by one built the same way with other parameters (a perturbed ant)."""
+    return _ant_world(maze) if model is None else _AntWorld(maze, model)
+
+
 def replay_ant_in_maze_world(problem: PlanningProblem, actions: np.ndarray,
-                             open_floor: np.ndarray | None = None) -> MazeWorldReplay:
+                             open_floor: np.ndarray | None = None, world: _AntWorld | None = None,
+                             start: np.ndarray | None = None) -> MazeWorldReplay:
     """Replay ``actions`` from ``problem.start`` in the maze world (walls as MuJoCo boxes).
 
     Every MuJoCo step (5 per env step) is checked twice for contacts between the ant and a wall:
@@ -284,26 +294,30 @@ def replay_ant_in_maze_world(problem: PlanningProblem, actions: np.ndarray,
         actions: ``[k, 8]`` the executed actions (within bounds).
         open_floor: ``[k+1, 29]`` the open-floor states of the same actions, to compare with;
             computed here when not given (or when the problem's robot simulates the walls itself).
+        world: the world to replay in (:func:`maze_world`; default: the problem maze's).
+        start: the state to start from (default ``problem.start``).
     """
     import mujoco
 
     from ditree_envs.ant.robot import FRAME_SKIP, NQ, AntRobot
 
     acts = np.asarray(actions, dtype=np.float64)
+    start = problem.start if start is None else np.asarray(start, dtype=np.float64)
     if open_floor is None or problem.robot.wall_contacts:
-        open_floor = AntRobot().propagate(problem.start[None], acts[None])[0]
-    world = _ant_world(problem.maze)
+        open_floor = AntRobot().propagate(start[None], acts[None])[0]
+    world = _ant_world(problem.maze) if world is None else world
     m = world.model
     d = mujoco.MjData(m)
     mujoco.mj_resetData(m, d)  # time 0, as propagate starts
-    d.qpos[:] = problem.start[:NQ]
-    d.qvel[:] = problem.start[NQ:]
+    d.qpos[:] = start[:NQ]
+    d.qvel[:] = start[NQ:]
     mujoco.mj_forward(m, d)
     disc = float(problem.robot.torso_radius)
     reach = [(0, world.reach(d))]  # (env step, reach) at every MuJoCo state
     contact = world.wall_contact(d)
     contact_step = 0 if contact is not None else None
     max_dev, steps = 0.0, 0
+    replayed = [start.copy()]
     for t in range(1, len(acts) + 1):
         if contact is not None:
             break
@@ -319,8 +333,9 @@ def replay_ant_in_maze_world(problem: PlanningProblem, actions: np.ndarray,
                 contact_step = t
                 break
         steps = t
+        state = np.concatenate([d.qpos, d.qvel])
+        replayed.append(state)
         if contact is None:
-            state = np.concatenate([d.qpos, d.qvel])
             max_dev = max(max_dev, float(np.max(np.abs(state - open_floor[t]))))
     past = sorted({t for t, r in reach if r > disc})
     runs: list[tuple[int, int]] = []
@@ -334,4 +349,4 @@ def replay_ant_in_maze_world(problem: PlanningProblem, actions: np.ndarray,
         names = tuple(m.geom(g).name or f"geom {g}" for g in contact[:2])
         dist = contact[2]
     return MazeWorldReplay(steps, contact_step, names, dist, max_dev, max(r for _, r in reach),
-                           runs, disc)
+                           runs, disc, np.asarray(replayed))

@@ -1,0 +1,596 @@
+"""``ditree-bench track DIR``: execute every solved trial of a results folder on a perturbed robot.
+
+The results file keeps a trial's seed and parameters, not its path, so each solved trial is
+planned again in this process with the same planner, parameters, seed and budget; the re-plan
+must reproduce the recorded path (same number of steps, same length to 1e-6 relative), or the
+trial's rows say so (``reproduced`` False, with the numbers) and it is not executed. Each path
+is then executed on ``--perturbations`` seeded perturbed robots per ``--levels`` level with each
+controller (car: ``open-loop``, ``tracker`` = :data:`DEFAULT_CAR_TRACKER`, ``mpc``,
+``pure-pursuit``; ant: ``open-loop``; both: ``replan``, the receding-horizon executor of
+:mod:`planners.online`). Perturbation seeds depend on (scenario, trial, index) only, so every
+planner and controller meets the same perturbed robots.
+
+Rows go to ``DIR/tracking.csv`` through :class:`benchmarks.store.ResultStore` (durable appends,
+torn tails cut, keys already present skipped): a killed run loses at most the trial in progress.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .store import ResultStore, artefact_stem, format_value, now_iso, read_results, scan_results
+
+TRACK_FILE = "tracking.csv"
+TRACK_COLUMNS = [
+    "robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed", "reached",
+    "collided", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
+    "duration_s", "planned_duration_s", "replans", "stop", "reproduced", "perturbation", "video",
+    "error", "finished_at",
+]
+TRACK_KEY = ("robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed")
+#: The car's feedback controller behind ``tracker``: the better of the two on the validation
+#: scenarios (docs/execution.md).
+DEFAULT_CAR_TRACKER = "mpc"
+ROBOT_CONTROLLERS = {"car": ("open-loop", "tracker", "mpc", "pure-pursuit", "replan"),
+                     "ant": ("open-loop", "replan")}
+DEFAULT_CONTROLLERS = {"car": ("open-loop", "tracker"), "ant": ("open-loop",)}
+#: Videos at most this many frames (the stride grows for long executions).
+MAX_FRAMES = 160
+MAX_VIDEO_PX = 480
+
+
+class TrackError(ValueError):
+    """A results folder or a setting that ``track`` cannot use."""
+
+
+def track_key(row: dict[str, Any]) -> tuple[str, ...]:
+    return tuple(format_value(row.get(k)) for k in TRACK_KEY)
+
+
+def perturbation_seed(scenario: str, trial: int, index: int) -> int:
+    """The seed of the ``index``-th perturbed robot of a trial (the same for every planner)."""
+    return zlib.crc32(f"track#{scenario}#{trial}#{index}".encode()) & 0x7FFFFFFF
+
+
+@dataclass
+class TrackConfig:
+    """What ``track`` runs (see ``ditree-bench track --help``)."""
+
+    dir: Path
+    controllers: list[str] | None = None
+    levels: list[float] = field(default_factory=lambda: [1.0])
+    perturb: dict[str, float] = field(default_factory=dict)
+    perturbations: int = 1
+    planners: list[str] | None = None
+    scenarios: list[str] | None = None
+    trials: int | None = None
+    replan: bool = False
+    execute_s: float = 2.0
+    replan_budget_s: float | None = None
+    video: bool = False
+    video_limit: int = 2
+
+
+def perturbation_for(robot: str, options: dict[str, float]):
+    """The robot's default perturbation with ``options`` changed (an unknown key is an error)."""
+    if robot == "car":
+        from ditree_envs.car.perturbed import CarPerturbation
+        return CarPerturbation.from_options(options)
+    from .track_ant import AntPerturbation
+    return AntPerturbation.from_options(options)
+
+
+def resolve_controllers(robot: str, names: list[str] | None, replan: bool) -> list[str]:
+    """Controller names for ``robot`` (``tracker`` resolved); an unknown or unreachable one is a
+    TrackError naming it."""
+    names = list(names) if names else list(DEFAULT_CONTROLLERS[robot])
+    if replan and "replan" not in names:
+        names.append("replan")
+    bad = [n for n in names if n not in ROBOT_CONTROLLERS[robot]]
+    if bad:
+        raise TrackError(f"controller(s) {', '.join(bad)} cannot run on the {robot}; it has "
+                         f"{', '.join(ROBOT_CONTROLLERS[robot])}")
+    out = [DEFAULT_CAR_TRACKER if (n == "tracker" and robot == "car") else n for n in names]
+    return list(dict.fromkeys(out))
+
+
+def solved_trials(directory: Path) -> tuple[str, list[dict[str, Any]]]:
+    """The robot and the solved rows of a results folder; a TrackError when there is nothing to
+    track (no file, no solved trial, several robots, a robot without an execution model)."""
+    try:
+        rows = read_results(directory)
+    except (FileNotFoundError, ValueError) as exc:
+        raise TrackError(str(exc)) from None
+    solved = [r for r in rows if r.get("status") == "solved" and r.get("success")]
+    if not solved:
+        raise TrackError(f"{directory / 'results.csv'} has no solved trials to execute "
+                         f"({len(rows)} trial(s), none solved)")
+    robots = sorted({r["robot"] for r in solved})
+    if len(robots) > 1:
+        raise TrackError(f"{directory} holds solved trials of several robots ({', '.join(robots)}); "
+                         f"track one robot's folder at a time")
+    robot = robots[0]
+    if robot not in ROBOT_CONTROLLERS:
+        raise TrackError(f"{directory} holds {robot!r} results; track executes car and ant paths "
+                         f"only (no perturbed model of {robot!r})")
+    return robot, solved
+
+
+# --- one trial -------------------------------------------------------------------------------
+class _Replanner:
+    """Plans a recorded trial again in this process, one planner object per (name, params)."""
+
+    def __init__(self) -> None:
+        self._planners: dict[tuple[str, str], Any] = {}
+
+    def planner(self, name: str, params: dict):
+        from planners.base import make_planner
+        key = (name, json.dumps(params, sort_keys=True))
+        if key not in self._planners:
+            self._planners[key] = make_planner(name, **params)
+        return self._planners[key]
+
+    def replan(self, row: dict[str, Any], directory: Path | None = None):
+        """(problem, validation, message): the recorded path planned again and validated; the
+        message is empty when it reproduces the recorded one."""
+        from ditree_envs.scenarios import Scenario  # noqa: F401  (scenario objects below)
+        from planners.base import prepare_planner
+
+        from .trials import make_problem
+        from .validate import validate_solution
+
+        scenario = _scenario_of(row, directory)
+        problem = make_problem(row["robot"], scenario, int(row["seed"]))
+        params = json.loads(row.get("params") or "{}")
+        planner = self.planner(row["planner"], params)
+        prepare_planner(planner, problem)
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(1)
+        result = planner.plan(problem, float(row.get("time_limit_s") or 120.0), int(row["seed"]))
+        if not result.success:
+            return problem, None, "the re-plan found no path"
+        v = validate_solution(problem, result.actions, result.states)
+        if not v.valid:
+            return problem, None, f"the re-planned path is invalid: {v.message}"
+        steps, length = row.get("path_steps"), row.get("path_length_m")
+        if steps is not None and (v.steps != int(steps) or not math.isclose(
+                v.path_length_m, float(length), rel_tol=1e-6, abs_tol=1e-6)):
+            return problem, v, (f"the re-plan did not reproduce the recorded path: {v.steps} steps, "
+                                f"{v.path_length_m:.6g} m against {int(steps)} steps, {float(length):.6g} m")
+        return problem, v, ""
+
+
+_SCENARIOS: dict[tuple[str, str], Any] = {}
+
+
+def _recorded_scenarios(directory: Path) -> dict[str, Any]:
+    """The scenarios the runs of a results folder recorded in ``run.json`` (a user's scenario
+    file's rows included), by name."""
+    from ditree_envs.scenarios import Scenario
+
+    from .store import read_sidecar
+    out = {}
+    for run in read_sidecar(directory).get("runs", []):
+        for sc in (run.get("config") or {}).get("scenarios", []) or []:
+            try:
+                out[sc["name"]] = Scenario(**{**sc, "start_cell": tuple(sc["start_cell"]),
+                                              "goal_cell": tuple(sc["goal_cell"])})
+            except (TypeError, KeyError):
+                continue
+    return out
+
+
+def _scenario_of(row: dict[str, Any], directory: Path | None = None):
+    """The scenario of a results row: as ``run.json`` recorded it, else built in or from a suite."""
+    from ditree_envs.scenarios import get_scenario
+    from ditree_envs.suites import suite_reference, suite_scenarios
+
+    key = (row["robot"], row["scenario"])
+    recorded = _recorded_scenarios(directory) if directory is not None and key not in _SCENARIOS else {}
+    if key not in _SCENARIOS and row["scenario"] in recorded:
+        _SCENARIOS[key] = recorded[row["scenario"]]
+    if key not in _SCENARIOS:
+        try:
+            _SCENARIOS[key] = get_scenario(row["scenario"], row["robot"])
+        except KeyError:
+            found = None
+            ref = suite_reference(row["scenario"])
+            if ref:
+                for sc in suite_scenarios(row["scenario"], row["robot"]):
+                    if sc.name == row["scenario"]:
+                        found = sc
+            if found is None:
+                raise TrackError(f"scenario {row['scenario']!r} of the results is neither built in "
+                                 f"nor in a known suite; track cannot rebuild its problem") from None
+            _SCENARIOS[key] = found
+    return _SCENARIOS[key]
+
+
+def _row(base: dict, controller: str, level: float, pseed: int, ex=None, **kw) -> dict[str, Any]:
+    row = {**base, "controller": controller, "level": float(level), "perturbation_seed": int(pseed),
+           "finished_at": now_iso(), **kw}
+    if ex is not None:
+        dev = ex.deviation_m
+        row.update(reached=ex.reached, collided=ex.collided, first_collision_s=ex.first_collision_s,
+                   mean_deviation_m=float(dev.mean()), p95_deviation_m=float(np.percentile(dev, 95)),
+                   max_deviation_m=float(dev.max()), duration_s=ex.duration_s)
+    return row
+
+
+def _execute(robot: str, problem, v, controller: str, pert, pseed: int, cfg: TrackConfig, replanner,
+             row: dict):
+    """(execution, perturbation factors, extra row fields) of one run."""
+    if robot == "car":
+        from .track_car import execute, make_controller
+        plant = pert.sample(pseed)
+        if controller == "replan":
+            return _replan_run(problem, v, row, cfg, replanner, _car_world(problem, plant)), plant.factors, {}
+        return execute(problem, v.states, v.actions, plant, make_controller(controller)), plant.factors, {}
+    from .track_ant import AntWorld, execute_open_loop
+    factors = pert.factors(pseed)
+    world = AntWorld(problem, factors)
+    if controller == "replan":
+        return _replan_run(problem, v, row, cfg, replanner,
+                           lambda s, _states, acts: world.run(s, acts)), factors, {}
+    return execute_open_loop(problem, v.states, v.actions, world), factors, {}
+
+
+def _car_world(problem, plant):
+    """The perturbed car executing each replanned segment with the tracker."""
+    from .track_car import make_controller
+
+    controller = make_controller(DEFAULT_CAR_TRACKER)
+
+    def run(state, states, actions):
+        controller.reset(states, actions, plant.delay_steps)
+        out = [np.asarray(state, dtype=np.float64)]
+        for t in range(len(actions)):
+            out.append(plant.step(out[-1], controller.action(t, out[-1], plant.pending)))
+            if not problem.is_valid(out[-1][None])[0]:
+                return np.asarray(out), True
+        return np.asarray(out), False
+    return run
+
+
+def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
+    from planners.base import PlanResult
+    from planners.online import OnlineConfig, OnlineExecutor
+
+    from .track_ant import summarise
+
+    budget = cfg.replan_budget_s or float(row.get("time_limit_s") or 120.0)
+    planner = replanner.planner(row["planner"], json.loads(row.get("params") or "{}"))
+    first = PlanResult(True, v.states, v.actions)
+    ex = OnlineExecutor(planner, OnlineConfig(execute_s=cfg.execute_s, budget_s=budget))
+    res = ex.run(problem, int(row["seed"]), world_run, first_plan=first)
+    out = summarise(problem, v.states, res.states, res.collided,
+                    {"replans": res.replans, "stop": res.stop, "planning_s": res.planning_s})
+    return out
+
+
+# --- videos ----------------------------------------------------------------------------------
+def _render_env(robot: str, scenario):
+    from ditree_envs.maze import builtin_map_path
+
+    from .trials import env_class
+    cls = env_class(robot)
+    mode = "rgb_array" if robot == "car" else "top_down"
+    if scenario.split in ("test", "validation") and scenario.map_path is None:
+        env = cls(scenario=scenario.name, render_mode=mode)
+    else:
+        env = cls(maze_map=scenario.map_path or builtin_map_path(scenario.map_name),
+                  start_cell=scenario.start_cell, start_heading_deg=scenario.start_heading_deg,
+                  goal_cell=scenario.goal_cell, render_mode=mode)
+    return env
+
+
+def _fit(img: np.ndarray, size: int) -> np.ndarray:
+    """The image scaled so that its longer side is at most ``size`` pixels."""
+    from PIL import Image
+
+    scale = size / max(img.shape[:2])
+    if scale >= 1:
+        return img
+    w, h = max(1, round(img.shape[1] * scale)), max(1, round(img.shape[0] * scale))
+    return np.asarray(Image.fromarray(img).resize((w, h), Image.Resampling.LANCZOS))
+
+
+def _pixels(maze, shape, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    h, w = maze.shape
+    ppm = shape[1] / (w * maze.cell_size)
+    xc, yc = maze.half_extent
+    cols = np.clip(((xy[:, 0] + xc) * ppm).astype(int), 0, shape[1] - 1)
+    rows = np.clip(((yc - xy[:, 1]) * ppm).astype(int), 0, shape[0] - 1)
+    return rows, cols
+
+
+def _mark(img: np.ndarray, rows, cols, color, r: int) -> None:
+    for dr in range(-r, r + 1):
+        for dc in range(-r, r + 1):
+            img[np.clip(rows + dr, 0, img.shape[0] - 1), np.clip(cols + dc, 0, img.shape[1] - 1)] = color
+
+
+def video_frames(robot: str, scenario, problem, planned: np.ndarray,
+                 executed: np.ndarray) -> list[np.ndarray]:
+    """Frames of an execution from the env's own rendering, the planned path (blue) and the
+    executed trail (orange) drawn on it."""
+    env = _render_env(robot, scenario)
+    try:
+        env.reset(seed=0)
+        stride = max(1, int(math.ceil(len(executed) / MAX_FRAMES)))
+        idx = list(range(0, len(executed), stride))
+        if idx[-1] != len(executed) - 1:
+            idx.append(len(executed) - 1)
+        frames = []
+        pxy = problem.robot.position(planned)
+        exy = problem.robot.position(executed)
+        for i in idx:
+            env.unwrapped.set_state(executed[i])
+            img = np.array(env.render(), dtype=np.uint8)
+            r = max(1, img.shape[1] // 400)
+            _mark(img, *_pixels(problem.maze, img.shape, pxy), (40, 90, 220), r)
+            _mark(img, *_pixels(problem.maze, img.shape, exy[: i + 1]), (240, 140, 20), r)
+            frames.append(_fit(img, MAX_VIDEO_PX))
+        return frames
+    finally:
+        env.close()
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: float) -> Path:
+    """An MP4 where an encoder is installed (imageio's ffmpeg plugin), else a GIF; returns the
+    file written."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import imageio.v3 as iio
+        import imageio_ffmpeg  # noqa: F401
+        mp4 = path.with_suffix(".mp4")
+        iio.imwrite(mp4, np.stack(frames), fps=fps, codec="libx264", macro_block_size=1)
+        return mp4
+    except ImportError:
+        pass
+    from PIL import Image
+    gif = path.with_suffix(".gif")
+    images = [Image.fromarray(f).quantize(colors=48, method=Image.Quantize.MEDIANCUT) for f in frames]
+    images[0].save(gif, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0,
+                   optimize=True)
+    # a poster frame for pages that show a still with a link
+    Image.fromarray(frames[-1]).save(gif.with_suffix(".png"), optimize=True)
+    return gif
+
+
+# --- the command -----------------------------------------------------------------------------
+def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
+    """Execute the solved trials of ``cfg.dir``; returns counts (runs done, skipped, not reproduced)."""
+    directory = Path(cfg.dir)
+    robot, solved = solved_trials(directory)
+    controllers = resolve_controllers(robot, cfg.controllers, cfg.replan)
+    try:
+        base_pert = perturbation_for(robot, cfg.perturb)
+        perts = {lvl: base_pert.scaled(lvl) for lvl in cfg.levels}
+    except ValueError as exc:
+        raise TrackError(str(exc)) from None
+    if cfg.perturbations < 1:
+        raise TrackError(f"--perturbations must be at least 1, got {cfg.perturbations}")
+    if cfg.planners:
+        solved = [r for r in solved if r["planner"] in cfg.planners]
+    if cfg.scenarios:
+        solved = [r for r in solved if r["scenario"] in cfg.scenarios]
+    if cfg.trials is not None:
+        solved = [r for r in solved if int(r["trial"]) < cfg.trials]
+    if not solved:
+        raise TrackError("no solved trial matches the --planners / --scenarios / --trials filters")
+    solved.sort(key=lambda r: (int(r["trial"]), r["scenario"], r["planner"]))
+    counts = {"runs": 0, "skipped": 0, "not_reproduced": 0}
+    videos: dict[tuple, int] = {}
+    replanner = _Replanner()
+    with ResultStore(directory, TRACK_FILE, TRACK_COLUMNS, track_key) as store:
+        for r in store.rows_read:
+            if r.get("video"):
+                k = (r["planner"], r["controller"], r["level"])
+                videos[k] = videos.get(k, 0) + 1
+        for row in solved:
+            base = {"robot": robot, "planner": row["planner"], "scenario": row["scenario"],
+                    "trial": int(row["trial"])}
+            todo = [(c, lvl, perturbation_seed(row["scenario"], int(row["trial"]), i))
+                    for lvl in cfg.levels for i in range(cfg.perturbations) for c in controllers]
+            todo = [t for t in todo if track_key(_row(base, *t)) not in store.done]
+            counts["skipped"] += len(controllers) * len(cfg.levels) * cfg.perturbations - len(todo)
+            if not todo:
+                continue
+            problem, v, why = replanner.replan(row, directory)
+            if why:
+                counts["not_reproduced"] += 1
+                for c, lvl, pseed in todo:
+                    store.append(_row(base, c, lvl, pseed, reproduced=False, error=why))
+                if echo:
+                    print(f"track: {row['planner']} {row['scenario']} trial {row['trial']}: {why}",
+                          file=sys.stderr)
+                continue
+            for c, lvl, pseed in todo:
+                ex, factors, extra = _execute(robot, problem, v, c, perts[lvl], pseed, cfg, replanner, row)
+                fields = {"reproduced": True, "planned_duration_s": v.path_duration_s,
+                          "perturbation": json.dumps({k: round(f, 6) for k, f in factors.items()},
+                                                     sort_keys=True)}
+                if "replans" in ex.extra:
+                    fields.update(replans=ex.extra["replans"], stop=ex.extra["stop"])
+                vk = (row["planner"], c, format_value(float(lvl)))
+                if cfg.video and videos.get(vk, 0) < cfg.video_limit:
+                    stem = artefact_stem(row["planner"], row["scenario"], int(row["trial"]))
+                    name = f"videos/{stem}_{c}_L{format_value(float(lvl))}_{pseed}"
+                    frames = video_frames(robot, _scenario_of(row, directory), problem, v.states,
+                                          ex.states)
+                    stride = max(1, int(math.ceil(len(ex.states) / MAX_FRAMES)))
+                    fps = min(25.0, 1.0 / (problem.dt * stride))
+                    written = write_video(frames, directory / name, fps=fps)
+                    fields["video"] = str(written.relative_to(directory))
+                    videos[vk] = videos.get(vk, 0) + 1
+                store.append(_row(base, c, lvl, pseed, ex, **fields))
+                counts["runs"] += 1
+            if echo:
+                print(f"track: {row['planner']} {row['scenario']} trial {row['trial']}: {len(todo)} run(s)",
+                      file=sys.stderr)
+    return counts
+
+
+# --- reading and reporting -------------------------------------------------------------------
+def load_tracking(directory: str | Path):
+    """``DIR/tracking.csv`` as a typed DataFrame (None when there is none)."""
+    import pandas as pd
+
+    path = Path(directory) / TRACK_FILE
+    if not path.is_file():
+        return None
+    scan = scan_results(path.read_bytes(), track_key)
+    df = pd.DataFrame(scan.rows, columns=scan.header or TRACK_COLUMNS)
+    for c in ("level", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
+              "duration_s", "planned_duration_s", "replans"):
+        df[c] = pd.to_numeric(df[c], errors="coerce")
+    for c in ("reached", "collided", "reproduced"):
+        df[c] = df[c].map({"True": True, "False": False, True: True, False: False})
+    return df
+
+
+def tracking_table(df) -> tuple[list[str], list[list[str]]]:
+    """Headers and rows: one per (planner, controller, level)."""
+    headers = ["robot", "planner", "controller", "level", "runs", "reached", "collided",
+               "mean dev. [m]", "median max dev. [m]", "p95 max dev. [m]", "worst max dev. [m]",
+               "mean time to collision [s]", "not reproduced"]
+    rows = []
+    for (robot, planner, controller, level), g in df.groupby(["robot", "planner", "controller", "level"],
+                                                              sort=False):
+        ok = g[g["reproduced"] == True]  # noqa: E712
+        n = len(ok)
+        k = int((ok["reached"] == True).sum())  # noqa: E712
+        col = int((ok["collided"] == True).sum())  # noqa: E712
+        md = ok["max_deviation_m"].dropna()
+        fc = ok["first_collision_s"].dropna()
+        rows.append([robot, planner, controller, format_value(float(level)), str(n),
+                     f"{k}/{n} ({100 * k / n:.0f} %)" if n else "-", str(col),
+                     f"{ok['mean_deviation_m'].mean():.3f}" if n else "-",
+                     f"{md.median():.3f}" if len(md) else "-",
+                     f"{np.percentile(md, 95):.3f}" if len(md) else "-",
+                     f"{md.max():.3f}" if len(md) else "-",
+                     f"{fc.mean():.2f}" if len(fc) else "-",
+                     str(int((g["reproduced"] == False).sum()))])  # noqa: E712
+    return headers, rows
+
+
+def tracking_sections(directory: str | Path) -> list:
+    """The report's sections on ``tracking.csv`` (none when the folder has no such file)."""
+    from .report import Section, Table
+
+    df = load_tracking(directory)
+    if df is None or df.empty:
+        return []
+    headers, rows = tracking_table(df)
+    note = ("Every solved trial re-planned (same seed and parameters), then executed on seeded "
+            "perturbed robots; the same perturbations for every planner and controller. Deviation: "
+            "distance from the executed position to the planned path, per run (mean, max), then "
+            "over runs. Execution stops at the goal, the first collision or the time limit.")
+    sections = [Section("Execution on perturbed robots (ditree-bench track)", note,
+                        table=Table(headers, rows, text_columns=3))]
+    vids = df[df["video"].fillna("") != ""]
+    if len(vids):
+        gallery = [(str(v["video"]), f"{v['planner']} {v['scenario']} #{v['trial']} {v['controller']} "
+                    f"L{format_value(float(v['level']))}: "
+                    f"{'reached' if v['reached'] else ('collided' if v['collided'] else 'not reached')}")
+                   for _, v in vids.iterrows()]
+        sections.append(Section("Execution videos", "Planned path blue, executed trail orange.",
+                                gallery=gallery, terminal=False, level=3))
+    return sections
+
+
+# --- command line ----------------------------------------------------------------------------
+def add_track_parser(sub) -> None:
+    """The ``track`` subcommand's arguments (called by :mod:`benchmarks.cli`)."""
+    p = sub.add_parser("track", help="execute the solved paths of a results folder on perturbed robots",
+                       description="Plan every solved trial of DIR again (same seed and parameters, "
+                       "checked against the recorded path), execute it on seeded perturbed robots "
+                       "and append the runs to DIR/tracking.csv (resumable); see docs/execution.md.")
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--controllers", action="append", metavar="LIST",
+                   help="car: open-loop, tracker (= mpc), mpc, pure-pursuit, replan; ant: open-loop, "
+                        "replan (default: car open-loop,tracker; ant open-loop)")
+    p.add_argument("--levels", default="1", metavar="LIST",
+                   help="perturbation levels, multiples of the default perturbation (default 1; 0 = "
+                        "the nominal robot)")
+    p.add_argument("--perturb", action="append", metavar="KEY=VALUE", default=[],
+                   help="change one magnitude of the level-1 perturbation (car: mass, yaw_inertia, "
+                        "tyre_stiffness, friction, motor_gain, delay_s, noise_xy_m, noise_psi_rad, "
+                        "noise_v_mps; ant: friction, mass); repeatable")
+    p.add_argument("--perturbations", type=int, default=1, metavar="N",
+                   help="perturbed robots per trial and level (default 1)")
+    p.add_argument("--planners", action="append", metavar="LIST", help="only these planners' trials")
+    p.add_argument("--scenarios", action="append", metavar="LIST", help="only these scenarios")
+    p.add_argument("--trials", type=int, metavar="N", help="only trials 0..N-1 of each scenario")
+    p.add_argument("--replan", action="store_true",
+                   help="also run the online (receding-horizon) executor, controller 'replan'")
+    p.add_argument("--execute-s", type=float, default=2.0, metavar="S",
+                   help="seconds of each plan executed before replanning (default 2)")
+    p.add_argument("--replan-budget", type=float, metavar="S",
+                   help="planning time of a whole replanning run (default: the trial's time limit)")
+    p.add_argument("--video", action="store_true",
+                   help="write MP4s (GIFs without an encoder) of the first runs per planner x "
+                        "controller x level under DIR/videos/")
+    p.add_argument("--video-limit", type=int, default=2, metavar="N", help="videos per planner x "
+                   "controller x level (default 2)")
+    p.add_argument("--no-report", action="store_true", help="do not rewrite DIR's report afterwards")
+
+
+def _list(values) -> list[str]:
+    return [x.strip() for v in values or [] for x in v.split(",") if x.strip()]
+
+
+def config_from_args(args) -> TrackConfig:
+    """A :class:`TrackConfig` from the parsed ``track`` arguments (a TrackError for bad values)."""
+    perturb = {}
+    for item in args.perturb:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise TrackError(f"--perturb {item!r}: expected KEY=VALUE, e.g. mass=0.1")
+        try:
+            perturb[key.strip()] = float(value)
+        except ValueError:
+            raise TrackError(f"--perturb {item!r}: {value!r} is not a number") from None
+    try:
+        levels = [float(x) for x in _list([args.levels])]
+    except ValueError:
+        raise TrackError(f"--levels {args.levels!r}: expected numbers, e.g. 0,1") from None
+    if not levels or any(not (math.isfinite(x) and x >= 0) for x in levels):
+        raise TrackError(f"--levels {args.levels!r}: levels must be numbers >= 0")
+    if not (math.isfinite(args.execute_s) and args.execute_s > 0):
+        raise TrackError(f"--execute-s must be > 0 seconds, got {args.execute_s:g}")
+    if args.replan_budget is not None and not (math.isfinite(args.replan_budget) and args.replan_budget > 0):
+        raise TrackError(f"--replan-budget must be > 0 seconds, got {args.replan_budget:g}")
+    d = Path(args.dir)
+    if not (d / "results.csv").is_file():
+        raise TrackError(f"no results.csv in {d}")
+    return TrackConfig(dir=d, controllers=_list(args.controllers) or None, levels=levels,
+                       perturb=perturb, perturbations=args.perturbations,
+                       planners=_list(args.planners) or None, scenarios=_list(args.scenarios) or None,
+                       trials=args.trials, replan=args.replan, execute_s=args.execute_s,
+                       replan_budget_s=args.replan_budget, video=args.video,
+                       video_limit=args.video_limit)
+
+
+def cmd_track(args) -> int:
+    """``ditree-bench track``: run, then print the table (and rewrite the report)."""
+    cfg = config_from_args(args)
+    counts = run_tracking(cfg)
+    print(f"track: {counts['runs']} run(s) executed, {counts['skipped']} already in "
+          f"{cfg.dir / TRACK_FILE}, {counts['not_reproduced']} trial(s) not reproduced", file=sys.stderr)
+    from .report import Report
+    report = Report("ditree-bench track: " + cfg.dir.name, tracking_sections(cfg.dir), {})
+    print(report.markdown(terminal=True))
+    if not args.no_report:
+        from .report import write_report
+        write_report(cfg.dir, echo=False)
+    return 0

@@ -1,0 +1,174 @@
+"""Executing planned car paths on perturbed cars, and ``ditree-bench track`` on a results folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.store import ResultStore
+from benchmarks.track_car import execute, make_controller, path_deviation
+from benchmarks.tracking import (
+    TRACK_FILE,
+    TrackConfig,
+    TrackError,
+    load_tracking,
+    resolve_controllers,
+    run_tracking,
+)
+from ditree_envs.car import dynamics
+from ditree_envs.car.env import CarMazeEnv
+from ditree_envs.car.perturbed import CarPerturbation
+from planners.base import PlanResult, register_planner
+
+GRID = [[1] * 12] + [[1] + [0] * 10 + [1]] * 3 + [[1] * 12]  # conftest's OPEN_MAP
+PLUGIN = str(Path(__file__).resolve())
+
+
+def open_problem(heading_deg: float = 0.0):
+    env = CarMazeEnv(maze_map=GRID, start_cell=(2, 1), start_heading_deg=heading_deg, goal_cell=(2, 9))
+    env.reset(seed=0)
+    return env.unwrapped.planning_problem()
+
+
+def weave(problem, steps: int = 400):
+    """A feasible plan that speeds up to about 2.7 m/s and weaves +-1 m along the corridor to the
+    goal (the 1:43 car turns at C2 * v * delta, 15.5 * v * delta rad/s: small steering only)."""
+    t = np.arange(steps) * dynamics.DT
+    actions = np.column_stack([np.where(t < 0.2, 2.0, 0.0), 0.04 * np.cos(2.0 * t)])
+    states = problem.propagate(problem.start[None], actions[None])[0]
+    k = int(np.argmax(problem.goal_reached(states)))
+    assert k > 0 and problem.is_valid(states[: k + 1]).all()
+    return states[: k + 1], actions[:k]
+
+
+def test_level_zero_reproduces_the_plan_exactly():
+    problem = open_problem()
+    states, actions = weave(problem)
+    for name in ("open-loop", "mpc"):
+        plant = CarPerturbation().scaled(0.0).sample(7)
+        ex = execute(problem, states, actions, plant, make_controller(name))
+        assert ex.reached and not ex.collided
+        np.testing.assert_array_equal(ex.states, states)
+        assert ex.deviation_m.max() < 1e-9
+
+
+def test_the_tracker_beats_open_loop_on_perturbed_cars():
+    problem = open_problem()
+    states, actions = weave(problem)
+    for seed in range(3):
+        runs = {c: execute(problem, states, actions, CarPerturbation().sample(seed), make_controller(c))
+                for c in ("open-loop", "mpc")}
+        assert runs["mpc"].reached and not runs["mpc"].collided
+        assert runs["mpc"].deviation_m.mean() < 0.5 * runs["open-loop"].deviation_m.mean()
+        assert runs["mpc"].deviation_m.max() < 0.15
+
+
+def test_a_path_through_a_wall_is_reported_collided():
+    problem = open_problem(heading_deg=90.0)
+    actions = np.tile([5.0, 0.0], (300, 1))  # full throttle, facing the side wall
+    states = problem.propagate(problem.start[None], actions[None])[0]
+    plant = CarPerturbation().scaled(0.0).sample(0)
+    ex = execute(problem, states, actions, plant, make_controller("open-loop"))
+    assert ex.collided and not ex.reached
+    assert np.isfinite(ex.first_collision_s) and ex.first_collision_s < 300 * dynamics.DT
+
+
+def test_perturbations_are_seeded_and_within_their_range():
+    a, b = CarPerturbation().sample(3), CarPerturbation().sample(3)
+    assert a.factors == b.factors
+    assert a.factors != CarPerturbation().sample(4).factors
+    assert all(0.8 <= f <= 1.2 for f in a.factors.values())
+    assert a.delay_steps == 2  # 0.04 s
+    assert CarPerturbation().scaled(0.0).sample(3).params is None  # the nominal, compiled model
+
+
+def test_unknown_keys_and_unreachable_controllers_are_named():
+    with pytest.raises(ValueError, match="masss"):
+        CarPerturbation.from_options({"masss": 0.1})
+    with pytest.raises(ValueError, match="mass must be < 1"):
+        CarPerturbation.from_options({"mass": 1.5})
+    with pytest.raises(TrackError, match="mpc"):
+        resolve_controllers("ant", ["mpc"], False)
+    with pytest.raises(ValueError, match="pid"):
+        make_controller("pid")
+    assert resolve_controllers("car", ["open-loop", "tracker"], True) == ["open-loop", "mpc", "replan"]
+
+
+def test_deviation_is_the_distance_to_the_polyline():
+    line = np.array([[0.0, 0.0], [1.0, 0.0]])
+    np.testing.assert_allclose(path_deviation(line, np.array([[0.5, 0.1], [2.0, 0.0]])), [0.1, 1.0],
+                               atol=3e-3)
+
+
+class Weave:
+    """A planner that returns :func:`weave` (deterministic, no search)."""
+
+    name = "track-weave"
+
+    def plan(self, problem, budget_s, seed):
+        states, actions = weave(problem)
+        return PlanResult.solved(problem, states, actions, 0.01)
+
+
+register_planner("track-weave", Weave)
+
+
+@pytest.fixture()
+def solved_folder(tmp_path, scenario_file):
+    """A results folder with one solved trial of the weave planner on the Open scenario."""
+    out = tmp_path / "res"
+    assert main(["run", "--planners", "track-weave", "--plugin", PLUGIN, "--scenario-file",
+                 str(scenario_file), "--trials", "1",
+                 "--time-limit", "5", "--workers", "1", "--out", str(out), "--no-progress",
+                 "--no-report"]) == 0
+    return out
+
+
+def test_track_writes_rows_and_resumes(solved_folder):
+    cfg = TrackConfig(solved_folder, controllers=["open-loop", "tracker"], levels=[0.0, 1.0])
+    counts = run_tracking(cfg, echo=False)
+    assert counts["runs"] == 4 and counts["not_reproduced"] == 0
+    df = load_tracking(solved_folder)
+    assert len(df) == 4 and df["reproduced"].all()
+    nominal = df[df["level"] == 0.0]
+    assert nominal["reached"].all() and (nominal["max_deviation_m"] < 1e-9).all()
+    perturbed = df[(df["level"] == 1.0)].set_index("controller")
+    assert perturbed.loc["mpc", "reached"]
+    # a rerun skips every row; a torn tail is cut off and only that run is redone
+    assert run_tracking(cfg, echo=False)["runs"] == 0
+    path = solved_folder / TRACK_FILE
+    path.write_bytes(path.read_bytes() + b"car,track-weave,Open,0,mpc,2")
+    with pytest.warns(UserWarning):
+        assert run_tracking(cfg, echo=False)["runs"] == 0
+    assert len(load_tracking(solved_folder)) == 4
+
+
+def test_a_folder_without_solved_trials_or_of_another_robot_is_refused(tmp_path, capsys):
+    empty = tmp_path / "none"
+    with ResultStore(empty) as store:
+        store.append({"robot": "car", "planner": "rrt", "scenario": "Race", "trial": 0,
+                      "status": "failed", "success": False})
+    assert _track_exit(["track", str(empty)]) == 2
+    assert "no solved trials" in capsys.readouterr().err
+    other = tmp_path / "point"
+    with ResultStore(other) as store:
+        store.append({"robot": "point", "planner": "rrt", "scenario": "Race", "trial": 0,
+                      "status": "solved", "success": True})
+    assert _track_exit(["track", str(other)]) == 2
+    assert "'point'" in capsys.readouterr().err
+
+
+def test_bad_track_options_are_named(solved_folder, capsys):
+    assert _track_exit(["track", str(solved_folder), "--perturb", "weight=0.1"]) == 2
+    assert "weight" in capsys.readouterr().err
+    assert _track_exit(["track", str(solved_folder), "--controllers", "mpcc"]) == 2
+    assert "mpcc" in capsys.readouterr().err
+
+
+def _track_exit(argv) -> int:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    return exc.value.code

@@ -1,0 +1,91 @@
+"""The receding-horizon executor: replans from the reached state until the goal or a limit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ditree_envs.car.env import CarMazeEnv
+from planners.base import PlanResult
+from planners.online import OnlineConfig, OnlineExecutor
+
+GRID = [[1] * 12] + [[1] + [0] * 10 + [1]] * 3 + [[1] * 12]
+
+
+def open_problem():
+    env = CarMazeEnv(maze_map=GRID, start_cell=(2, 1), start_heading_deg=0.0, goal_cell=(2, 9))
+    env.reset(seed=0)
+    return env.unwrapped.planning_problem()
+
+
+class Straight:
+    """Drives straight at constant throttle from wherever it starts; counts its calls."""
+
+    name = "straight"
+
+    def __init__(self, fail_after: int | None = None):
+        self.calls = []
+        self.fail_after = fail_after
+
+    def plan(self, problem, budget_s, seed):
+        self.calls.append((problem.start.copy(), budget_s, seed))
+        if self.fail_after is not None and len(self.calls) > self.fail_after:
+            return PlanResult.failure(problem)
+        actions = np.tile([3.0, 0.0], (600, 1))
+        states = problem.propagate(problem.start[None], actions[None])[0]
+        return PlanResult.solved(problem, states, actions, 0.0)
+
+
+def drifting_world(problem, drift=(0.0, 0.004)):
+    """The real car: the model's steps plus a sideways drift the planner does not know about."""
+    def run(state, states, actions):
+        out = [state]
+        for a in actions:
+            nxt = problem.propagate(out[-1][None], a[None, None])[0, 1]
+            nxt[:2] += drift
+            out.append(nxt)
+            if not problem.is_valid(nxt[None])[0]:
+                return np.array(out), True
+        return np.array(out), False
+    return run
+
+
+def test_replans_from_the_reached_state_until_the_goal():
+    problem = open_problem()
+    planner = Straight()
+    res = OnlineExecutor(planner, OnlineConfig(execute_s=0.5, budget_s=60)).run(
+        problem, 10, drifting_world(problem, (0.0, 0.0005)))
+    assert res.reached and res.stop == "goal" and res.replans >= 2
+    assert len(planner.calls) == res.replans + 1
+    # every replan starts where the executed path was at that moment, with seed + i
+    k = int(round(0.5 / problem.dt))
+    for i, (start, budget, seed) in enumerate(planner.calls):
+        np.testing.assert_array_equal(start, res.states[i * k])
+        assert seed == 10 + i and budget <= 60
+    assert problem.goal_reached(res.states[-1][None])[0]
+
+
+def test_open_loop_drifts_into_the_wall_where_nothing_replans():
+    problem = open_problem()
+    planner = Straight()
+    first = planner.plan(problem, 60, 0)
+    res = OnlineExecutor(planner, OnlineConfig(execute_s=1000, budget_s=60, max_replans=0)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.01)), first_plan=first)
+    assert res.collided and res.stop == "collision" and res.replans == 0
+
+
+def test_a_failed_replan_and_a_spent_budget_stop_the_run():
+    problem = open_problem()
+    res = OnlineExecutor(Straight(fail_after=1), OnlineConfig(execute_s=0.5)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.0)))
+    assert res.stop == "plan failed" and not res.reached
+    res = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5, max_replans=1)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.0)))
+    assert res.stop == "replans" and res.replans == 1
+
+
+@pytest.mark.parametrize("kw", [{"execute_s": 0}, {"budget_s": -1}, {"max_replans": -1},
+                                {"max_time_s": 0}])
+def test_bad_settings_are_named(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        OnlineConfig(**kw)
