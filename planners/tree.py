@@ -59,6 +59,7 @@ class Tree:
         self.cost = np.zeros(cap)
         self.children = np.zeros(cap, dtype=np.intp)
         self.failures = np.zeros(cap, dtype=np.intp)  # expansions from the node that were dropped
+        self.last_action = np.zeros((cap, self.action_dim))  # of the edge into the node (0: root)
         self.alive = np.zeros(cap, dtype=bool)
         self.edge_actions: list[np.ndarray | None] = []
         self.edge_states: list[np.ndarray | None] = []
@@ -81,6 +82,7 @@ class Tree:
         self.alive[i] = True
         if parent >= 0:
             self.children[parent] += 1
+        self.last_action[i] = actions[-1] if len(actions) else 0.0
         a32 = actions.astype(np.float32)
         if np.array_equal(a32, actions):
             actions = a32  # half the memory, exactly the same numbers (float32 policies, uniform)
@@ -102,13 +104,13 @@ class Tree:
 
     def _grow(self) -> None:
         cap = 2 * len(self.states)
-        for name in ("states", "parent", "cost", "children", "failures", "alive"):
+        for name in ("states", "parent", "cost", "children", "failures", "alive", "last_action"):
             old = getattr(self, name)
             new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
             new[:len(old)] = old
             if name == "parent":
                 new[len(old):] = -1
-            elif name in ("children", "failures", "alive", "cost"):
+            elif name in ("children", "failures", "alive", "cost", "last_action"):
                 new[len(old):] = 0
             setattr(self, name, new)
 

@@ -142,11 +142,11 @@ class FlowSampler:
 
 
 def _last_edge_actions(context: Any, K: int, m: int) -> np.ndarray:
-    """The last action of each expanded node's incoming edge (zeros at the root or unknown)."""
-    prev = np.zeros((K, m))
-    edges = context.tree.edge_actions
-    for row, node in enumerate(np.asarray(context.nodes).reshape(-1)):
-        e = edges[int(node)] if int(node) < len(edges) else None
-        if e is not None and len(e):
-            prev[row] = e[-1]
-    return prev
+    """The last action of each expanded node's incoming edge (zeros at the root), from the
+    tree's ``last_action`` column (one gather, no per-row Python)."""
+    nodes = np.asarray(context.nodes, dtype=np.intp).reshape(-1)
+    tree = context.tree
+    if len(nodes) != K or (len(nodes) and nodes.max() >= tree.count):
+        raise ValueError(f"context names {len(nodes)} nodes (max id {nodes.max() if len(nodes) else -1}) "
+                         f"for {K} rows of a tree of {tree.count} nodes")
+    return tree.last_action[nodes, :m].astype(np.float64, copy=True)

@@ -388,11 +388,15 @@ def test_sampler_closed_loop_matches_policy_calls(trained):
     second = policy.predict_action(closed.observations(problem, mid, goal, first[:, -1]), rng=rng)[:, :8]
     np.testing.assert_allclose(a, np.concatenate([first, second], 1), atol=1e-6)
 
-    class Tree:  # the piece of planners.tree.Tree the sampler reads
-        edge_actions = [np.zeros((0, 2)), np.array([[1.0, 0.5], [2.0, -0.5]]), None]
+    from planners.tree import Tree
+
+    tree = Tree(problem.start, 2)
+    tree.add(problem.start, 0, np.array([[1.0, 0.5], [2.0, -0.5]]), None, 1.0)
+    tree.add(problem.start, 1, np.zeros((0, 2)), None, 1.0)  # an empty edge: no last action
 
     class Context:
-        tree, nodes = Tree(), np.array([0, 1, 2])
+        nodes = np.array([0, 1, 2])
+    Context.tree = tree
 
     open_loop = FlowSampler(policy, goal_bias=0.0, execute_steps=64)
     s3 = np.repeat(problem.start[None], 3, 0)
