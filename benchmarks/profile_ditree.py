@@ -2,6 +2,7 @@
 
     python -m benchmarks.profile_ditree [--robot car|ant] [--planner ditree] [--seeds 3]
         [--scenario-file FILE] [--budget 20] [--param KEY=VALUE ...]
+        [--variant LABEL=PLANNER[,KEY=VALUE...] ...]
 
 Runs the planner in this process (one thread) on the robot's validation scenarios (and the
 scenarios of ``--scenario-file``, e.g. a generated validation split from ``ditree-maps generate
@@ -22,8 +23,13 @@ trial is the planner's ``time_to_solution_s`` for solved trials and the budget o
 are of the summed planning time over all trials. Also printed: calls and rows per network call,
 and the per-row cost of each phase.
 
-Never run it on the test scenarios to choose settings; it refuses test maps like
-``benchmarks.tune_baselines``.
+With ``--variant`` several planners or settings run on the same trials, interleaved trial by
+trial (so a change in the machine's load hits them alike), each with its own profile, and the
+time ratios to the first variant are paired by trial. Solutions are validated (outside the
+timing) for path length, smoothness and clearance.
+
+It refuses test maps and OOD suites like ``benchmarks.tune_baselines``: it is for choosing
+settings.
 """
 
 from __future__ import annotations
@@ -39,12 +45,19 @@ PHASES = ("local_map", "features", "network", "propagation", "collision", "neare
 
 
 class Profile:
-    """Seconds, calls and rows per phase, filled by :func:`instrument`'s wrappers."""
+    """Seconds, calls and rows per phase of one planner variant."""
 
     def __init__(self):
         self.seconds = defaultdict(float)
         self.calls = defaultdict(int)
         self.rows = defaultdict(int)
+
+
+class Switch:
+    """Which :class:`Profile` the wrappers write into now (several variants share the wrappers)."""
+
+    def __init__(self, active: Profile):
+        self.active = active
         self._depth = 0
 
     def wrap(self, phase: str, fn, rows_of=None):
@@ -57,10 +70,11 @@ class Profile:
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.seconds[phase] += time.perf_counter() - t0
-                self.calls[phase] += 1
+                prof = self.active
+                prof.seconds[phase] += time.perf_counter() - t0
+                prof.calls[phase] += 1
                 if rows_of is not None:
-                    self.rows[phase] += rows_of(args, kwargs)
+                    prof.rows[phase] += rows_of(args, kwargs)
                 self._depth -= 1
         return timed
 
@@ -72,7 +86,7 @@ def _rows(i):
     return count
 
 
-def instrument(profile: Profile) -> list[tuple[object, str, object]]:
+def instrument(profile: Switch) -> list[tuple[object, str, object]]:
     """Wrap the leaf operations; returns what to restore with :func:`restore`."""
     from ditree_envs.problem import PlanningProblem
     from planners.learning import normalization, policy, sampler
@@ -102,7 +116,7 @@ def instrument(profile: Profile) -> list[tuple[object, str, object]]:
         s = np.asarray(states, dtype=np.float64).reshape(-1, self.state_dim)
         lm = profile.wrap("local_map", lambda: robot.local_map(maze, s, **kw))()
         rg = profile.wrap("features", lambda: robot.relative_goal(s, targets, **kw))()
-        profile.rows["local_map"] += len(s)
+        profile.active.rows["local_map"] += len(s)
         return lm, rg
 
     saved.append((RobotFeatures, "view", original_view))
@@ -125,34 +139,46 @@ def restore(saved) -> None:
         setattr(owner, name, fn)
 
 
-def profile_planner(robot: str, planner_name: str, scenarios, seeds: int, budget_s: float,
-                    params: dict) -> tuple[Profile, list[dict]]:
-    """Plan every (scenario, seed) in this process under the wrappers; returns the profile and
-    one dict per trial (scenario, seed, solved, planning time, load time)."""
+def profile_variants(robot: str, variants: dict[str, tuple[str, dict]], scenarios, seeds: int,
+                     budget_s: float) -> dict[str, tuple[Profile, list[dict]]]:
+    """Plan every (scenario, seed) with every variant (``label -> (planner, params)``) in this
+    process under the wrappers, the variants interleaved trial by trial so that a change in the
+    machine's load hits them alike. Returns ``label -> (profile, trials)``; a trial is a dict
+    (scenario, seed, solved, planning time, path length, smoothness, clearance, uniform rows)."""
     from benchmarks.trials import make_problem, trial_seed
+    from benchmarks.validate import validate_solution
     from planners.base import make_planner, prepare_planner
 
-    prof = Profile()
-    saved = instrument(prof)
-    trials = []
+    out = {label: (Profile(), []) for label in variants}
+    switch = Switch(Profile())
+    saved = instrument(switch)
     try:
-        planner = make_planner(planner_name, **params)
+        planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
         for sc in scenarios:
             for t in range(seeds):
                 seed = trial_seed(sc.name, t)
                 problem = make_problem(robot, sc, seed=seed)
-                prepare_planner(planner, problem)
-                before = {p: prof.seconds[p] for p in PHASES}
-                res = planner.plan(problem, budget_s, seed)
-                spent = res.time_to_solution_s if res.success else budget_s
-                trials.append({"scenario": sc.name, "seed": seed, "solved": bool(res.success),
-                               "planning_s": float(spent), "length_m": res.path_length_m,
-                               "uniform_rows": res.extra.get("uniform_rows"),
-                               "policy_rows": res.extra.get("policy_rows"),
-                               "phases": {p: prof.seconds[p] - before[p] for p in PHASES}})
+                for label, planner in planners.items():
+                    prof, trials = out[label]
+                    switch.active = Profile()  # the load is not planning
+                    prepare_planner(planner, problem)
+                    switch.active = prof
+                    before = {p: prof.seconds[p] for p in PHASES}
+                    res = planner.plan(problem, budget_s, seed)
+                    switch.active = Profile()
+                    spent = res.time_to_solution_s if res.success else budget_s
+                    trial = {"scenario": sc.name, "seed": seed, "solved": bool(res.success),
+                             "planning_s": float(spent), "length_m": res.path_length_m,
+                             "uniform_rows": res.extra.get("uniform_rows"),
+                             "policy_rows": res.extra.get("policy_rows"),
+                             "phases": {p: prof.seconds[p] - before[p] for p in PHASES}}
+                    if res.success:
+                        v = validate_solution(problem, res.actions, res.states)
+                        trial.update(valid=v.valid, smoothness=v.smoothness, clearance_m=v.min_clearance_m)
+                    trials.append(trial)
     finally:
         restore(saved)
-    return prof, trials
+    return out
 
 
 def summarise(prof: Profile, trials: list[dict]) -> str:
@@ -171,18 +197,38 @@ def summarise(prof: Profile, trials: list[dict]) -> str:
         lines.append(f"{p:<18} {leaf[p]:8.3f} {100 * leaf[p] / max(total, 1e-12):6.1f}% {calls:7d} {rpc} {per_row}")
     lines.append("")
     lines.append(f"{'group':<12} {'trials':>6} {'solved':>6} {'median s':>9} {'mean s':>8} {'length m':>9}"
-                 f" {'uniform rows':>12}")
-    for group in sorted({_group(t["scenario"]) for t in trials}):
-        ts = [t for t in trials if _group(t["scenario"]) == group]
+                 f" {'smooth':>7} {'clear m':>8} {'uniform rows':>12}")
+    groups = sorted({_group(t["scenario"]) for t in trials})
+    for group in groups + (["all"] if len(groups) > 1 else []):
+        ts = [t for t in trials if group == "all" or _group(t["scenario"]) == group]
         tt = np.array([t["planning_s"] if t["solved"] else np.inf for t in ts])
-        lengths = [t["length_m"] for t in ts if t["solved"]]
+        ok = [t for t in ts if t["solved"]]
         u = [t["uniform_rows"] / max(1, t["uniform_rows"] + t["policy_rows"]) for t in ts
              if t["uniform_rows"] is not None]
-        lines.append(f"{group:<12} {len(ts):6d} {sum(t['solved'] for t in ts):6d} {np.median(tt):9.3f} "
-                     f"{np.mean([t['planning_s'] for t in ts]):8.3f} "
-                     f"{np.mean(lengths) if lengths else float('nan'):9.1f} "
-                     f"{(f'{100 * np.mean(u):11.0f}%') if u else '':>12}")
+
+        def mean(key, ok=ok):
+            vals = [t[key] for t in ok if t.get(key) is not None]
+            return float(np.mean(vals)) if vals else float("nan")
+
+        lines.append(f"{group:<12} {len(ts):6d} {len(ok):6d} {np.median(tt):9.3f} "
+                     f"{np.mean([t['planning_s'] for t in ts]):8.3f} {mean('length_m'):9.1f} "
+                     f"{float(np.median([t['smoothness'] for t in ok])) if ok else float('nan'):7.3f} "
+                     f"{mean('clearance_m'):8.3f} {(f'{100 * np.mean(u):11.0f}%') if u else '':>12}")
+    invalid = sum(1 for t in ok_all(trials) if not t.get("valid", True))
+    if invalid:
+        lines.append(f"INVALID solutions: {invalid}")
     return "\n".join(lines)
+
+
+def ok_all(trials: list[dict]) -> list[dict]:
+    return [t for t in trials if t["solved"]]
+
+
+def paired_ratio(base: list[dict], other: list[dict]) -> tuple[float, float]:
+    """Geometric mean and median of ``other``'s planning time over ``base``'s, trial by trial
+    (an unsolved trial counts its budget)."""
+    r = np.array([o["planning_s"] / max(b["planning_s"], 1e-6) for b, o in zip(base, other)])
+    return float(np.exp(np.mean(np.log(r)))), float(np.median(r))
 
 
 def _group(name: str) -> str:
@@ -191,16 +237,35 @@ def _group(name: str) -> str:
     return head if sep else "mazes"
 
 
+def _variant(text: str, parse) -> tuple[str, tuple[str, dict]]:
+    """``LABEL=PLANNER[,KEY=VALUE...]`` -> (label, (planner, params))."""
+    label, sep, rest = text.partition("=")
+    parts = [x for x in rest.split(",") if x] if sep else []
+    if not label or not parts:
+        raise ValueError(f"--variant {text!r}: expected LABEL=PLANNER[,KEY=VALUE...]")
+    params = {}
+    for kv in parts[1:]:
+        k, eq, v = kv.partition("=")
+        if not eq:
+            raise ValueError(f"--variant {text!r}: {kv!r} is not KEY=VALUE")
+        params[k] = parse(v)
+    return label, (parts[0], params)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--robot", default="car", choices=["car", "ant"])
     p.add_argument("--planner", default="ditree")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a tunable of --planner (repeatable)")
+    p.add_argument("--variant", action="append", default=[], metavar="LABEL=PLANNER[,KEY=VALUE...]",
+                   help="compare several planners or settings, interleaved trial by trial (repeatable; "
+                        "replaces --planner/--param; the first is the reference of the time ratios)")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--budget", type=float, default=20.0)
     p.add_argument("--scenario-file", action="append", default=[],
                    help="more scenarios (validation maps only), e.g. a generated validation split")
     p.add_argument("--no-builtin", action="store_true", help="skip the robot's validation scenarios")
-    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
 
     import onnxruntime  # noqa: F401  (imported before torch could be)
@@ -211,14 +276,32 @@ def main(argv: list[str] | None = None) -> int:
     scenarios = [] if args.no_builtin else list(scenario_split("validation", args.robot))
     for f in args.scenario_file:
         scenarios += read_scenario_file(f)
+    if not scenarios:
+        p.error("no scenarios: drop --no-builtin or give --scenario-file")
     why = reporting_only(scenarios, args.robot)
     if why:
         p.error(why)
-    params = {k: _parse_value(v) for k, _, v in (kv.partition("=") for kv in args.param)}
-    prof, trials = profile_planner(args.robot, args.planner, scenarios, args.seeds, args.budget, params)
-    print(f"{args.planner} on {args.robot}, {len(scenarios)} scenarios x {args.seeds} seeds, "
-          f"budget {args.budget:g} s, params {params or 'default'}")
-    print(summarise(prof, trials))
+    try:
+        if args.variant:
+            variants = dict(_variant(v, _parse_value) for v in args.variant)
+        else:
+            variants = {args.planner: (args.planner, {k: _parse_value(v) for k, _, v in
+                                                      (kv.partition("=") for kv in args.param)})}
+    except ValueError as exc:
+        p.error(str(exc))
+    results = profile_variants(args.robot, variants, scenarios, args.seeds, args.budget)
+    print(f"{args.robot}, {len(scenarios)} scenarios x {args.seeds} seeds, budget {args.budget:g} s, "
+          f"one thread, variants interleaved trial by trial")
+    base = None
+    for label, (prof, trials) in results.items():
+        name, params = variants[label]
+        print(f"\n=== {label}: {name} {params or '(defaults)'}")
+        print(summarise(prof, trials))
+        if base is None:
+            base = trials
+        else:
+            g, m = paired_ratio(base, trials)
+            print(f"planning time / {next(iter(results))}'s, paired by trial: geometric mean {g:.2f}, median {m:.2f}")
     return 0
 
 
