@@ -71,11 +71,15 @@ class DiTreeConfig(BackboneConfig):
     adaptive_region_m: float = param(2.0, "side of an adaptive proposal's regions [m]")
     adaptive_bonus: float = param(0.15, "how much more often uniform edges must be kept in a region "
                                         "before the adaptive proposal prefers them to the policy")
+    adaptive_hold: int = param(8, "env steps each uniform action of the adaptive proposal is held")
+    adaptive_ramp: int = param(0, "steps over which the adaptive proposal's uniform actions ramp "
+                                  "from the previous action (0 = jump)")
 
     RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "diffusion_goal_bias": (0.0, 1.0),
                                 "uniform_fraction": (0.0, 1.0), "edge_steps": (0, None),
                                 "execute_steps": (0, None), "euler_steps": (1, None),
-                                "adaptive_region_m": (1e-3, None), "adaptive_bonus": (-1.0, 1.0)}
+                                "adaptive_region_m": (1e-3, None), "adaptive_bonus": (-1.0, 1.0),
+                                "adaptive_hold": (1, None), "adaptive_ramp": (0, None)}
     PROPOSALS: ClassVar[tuple[str, ...]] = ("policy", "adaptive")
 
     def __post_init__(self) -> None:
@@ -83,6 +87,9 @@ class DiTreeConfig(BackboneConfig):
         check_file(self, "checkpoint")
         if self.proposal not in self.PROPOSALS:
             raise ValueError(f"proposal must be one of {', '.join(self.PROPOSALS)}, got {self.proposal!r}")
+        if self.adaptive_ramp > self.adaptive_hold:
+            raise ValueError(f"adaptive_ramp ({self.adaptive_ramp}) must not exceed adaptive_hold "
+                             f"({self.adaptive_hold})")
         if self.proposal == "adaptive" and self.uniform_fraction > 0:
             raise ValueError("proposal='adaptive' chooses the uniform share itself; leave uniform_fraction at 0")
 
@@ -108,7 +115,8 @@ class DiTree:
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
             self._backend = sampler.policy.backend
             if c.proposal == "adaptive":
-                sampler = AdaptiveSampler(sampler, UniformSampler(c.edge_steps, hold=8),
+                uniform = UniformSampler(c.edge_steps, hold=c.adaptive_hold, ramp=c.adaptive_ramp)
+                sampler = AdaptiveSampler(sampler, uniform,
                                           region_m=c.adaptive_region_m, policy_bonus=c.adaptive_bonus)
             elif c.uniform_fraction > 0:
                 uniform = UniformSampler(c.edge_steps, hold=8)

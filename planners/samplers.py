@@ -25,17 +25,25 @@ class UniformSampler:
         hold: env steps each random action is held (1 = a new action every step).
         min_steps: if set, each edge's length is drawn uniformly from ``min_steps..horizon``
             (OMPL-style random control durations); otherwise every edge is ``horizon`` long.
+        ramp: if > 0, each piece moves linearly from the action before it (for the first piece:
+            the last action of the expanded node's incoming edge, read from the tree in the
+            sample context) to its random value over ``ramp`` steps, instead of jumping. The
+            same reachable actions, without a step change at every piece: paths mixing these
+            edges with a policy's stay smooth (``smoothness`` is the mean squared action change).
     """
 
     horizon: int = 64
     hold: int = 64
     min_steps: int | None = None
+    ramp: int = 0
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or self.hold < 1:
             raise ValueError("horizon and hold must be >= 1")
         if self.min_steps is not None and not 1 <= self.min_steps <= self.horizon:
             raise ValueError("min_steps must be in [1, horizon]")
+        if not 0 <= self.ramp <= self.hold:
+            raise ValueError(f"ramp must be in [0, hold={self.hold}], got {self.ramp}")
 
     def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                rng: np.random.Generator, context=None):
@@ -45,6 +53,15 @@ class UniformSampler:
         # float32-exact values: the tree stores them in half the memory, losslessly
         u = np.clip(u.astype(np.float32).astype(np.float64), problem.action_low, problem.action_high)
         actions = np.repeat(u, self.hold, axis=1)[:, :self.horizon]
+        if self.ramp > 0:
+            prev = np.zeros((K, problem.action_dim))
+            if context is not None and getattr(context, "tree", None) is not None:
+                prev = context.tree.last_action[np.asarray(context.nodes, dtype=np.intp)]
+            before = np.repeat(np.concatenate([prev[:, None], u[:, :-1]], axis=1), self.hold,
+                               axis=1)[:, :self.horizon]
+            w = np.minimum(1.0, (np.arange(self.horizon) % self.hold + 1) / self.ramp)[None, :, None]
+            actions = (before + w * (actions - before)).astype(np.float32).astype(np.float64)
+            actions = np.clip(actions, problem.action_low, problem.action_high)
         if self.min_steps is None:
             return actions
         return actions, rng.integers(self.min_steps, self.horizon + 1, K)

@@ -149,3 +149,27 @@ def test_the_adaptive_proposal_forgets_at_reset(problem):
     assert sampler.arm_counts.sum() == 0 and not sampler._tried
     with pytest.raises(ValueError, match="region_m"):
         AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=0.0)
+
+
+def test_uniform_ramps_start_from_the_nodes_last_action(problem):
+    from planners.samplers import UniformSampler
+    from planners.tree import Tree
+
+    tree = Tree(problem.start, 2)
+    last = np.array([9.0, -1.5])
+    node = tree.add(problem.start, 0, np.array([[0.0, 0.0], last]), None, 1.0)
+    context = SampleContext(tree=tree, nodes=np.array([node, 0]), deadline=Deadline(60.0))
+    ramped = UniformSampler(64, hold=16, ramp=8).sample(problem, _rows(2), _rows(2),
+                                                        rng=np.random.default_rng(5), context=context)
+    jumps = UniformSampler(64, hold=16).sample(problem, _rows(2), _rows(2), rng=np.random.default_rng(5))
+    # the same random values are reached and held after the ramp
+    np.testing.assert_allclose(ramped[:, 8:16], jumps[:, 8:16], atol=1e-5)
+    # the first step moves an eighth of the way from the node's last action (zeros at the root)
+    np.testing.assert_allclose(ramped[0, 0], last + (jumps[0, 0] - last) / 8, atol=1e-5)
+    np.testing.assert_allclose(ramped[1, 0], jumps[1, 0] / 8, atol=1e-5)
+    step = np.abs(np.diff(ramped, axis=1)).max(axis=(0, 1))
+    span = problem.action_high - problem.action_low
+    assert (step <= span / 8 + 1e-6).all()  # never more than an eighth of the range per step
+    assert (np.abs(np.diff(jumps, axis=1)).max(axis=(0, 1)) > span / 4).all()
+    with pytest.raises(ValueError, match="ramp must be in"):
+        UniformSampler(64, hold=8, ramp=9)
