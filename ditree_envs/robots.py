@@ -91,6 +91,9 @@ class RobotSpec:
             list) -> bool``, for per-state callbacks (OMPL); None: batched calls with B = 1.
         planner_defaults: per planner name, the values of its tunables left unset.
         checkpoint: the policy file shipped in ``planners/checkpoints/`` (None: none ships).
+        student_checkpoint: a one-step student distilled from ``checkpoint``
+            (:mod:`planners.learning.distill`), shipped beside it and planned with by default
+            while it is the student of the shipped ``checkpoint`` (None: none ships).
         dataset_id: the default expert dataset ``ditree-train`` fits.
         expert: how ``ditree-dataset`` makes expert data (None: no subcommand).
     """
@@ -109,6 +112,7 @@ class RobotSpec:
     scalar_hooks: str | Callable | None = None
     planner_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)
     checkpoint: str | None = None
+    student_checkpoint: str | None = None
     dataset_id: str | None = None
     expert: ExpertSpec | None = None
 

@@ -64,11 +64,16 @@ def check_params(cfg: Any, ranges: Ranges | None = None) -> None:
             raise ValueError(f"{f.name} must be {want}, got {value!r}")
 
 
-def check_file(cfg: Any, name: str) -> None:
+#: The shipped policies a learned planner's ``checkpoint`` may name instead of a path.
+SHIPPED_POLICIES = ("flow", "student")
+
+
+def check_file(cfg: Any, name: str, names: tuple[str, ...] = ()) -> None:
     """Raise a ValueError if the path in field ``name`` of ``cfg`` is set but is not a file (an
-    empty string means "the default")."""
+    empty string means "the default"; the ``names`` are accepted as they are)."""
     from pathlib import Path
 
     value = getattr(cfg, name)
-    if value and not Path(value).is_file():
-        raise ValueError(f"{name} {value!r} is not a file")
+    if value and value not in names and not Path(value).is_file():
+        also = f" (or one of {', '.join(names)})" if names else ""
+        raise ValueError(f"{name} {value!r} is not a file{also}")

@@ -39,7 +39,7 @@ from typing import ClassVar
 from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param, resolve_robot_defaults
-from .checks import Ranges, check_file
+from .checks import SHIPPED_POLICIES, Ranges, check_file
 from .samplers import AdaptiveSampler, MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
@@ -63,7 +63,9 @@ class DiTreeConfig(BackboneConfig):
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
     uniform_fraction: float = param(0.0, "share of expansions that use uniform random actions "
                                          "(held 8 steps) instead of the policy")
-    checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
+    checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one; "
+                                "empty = the robot's default (its shipped one-step student where "
+                                "one ships, else its flow policy)")
     proposal: str = param("policy", "where expansions get their actions: 'policy' (every row; "
                                     "uniform_fraction mixes in a fixed share of uniform rows) or "
                                     "'adaptive' (per region, a bandit between the policy and "
@@ -84,7 +86,7 @@ class DiTreeConfig(BackboneConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_file(self, "checkpoint")
+        check_file(self, "checkpoint", SHIPPED_POLICIES)
         if self.proposal not in self.PROPOSALS:
             raise ValueError(f"proposal must be one of {', '.join(self.PROPOSALS)}, got {self.proposal!r}")
         if self.adaptive_ramp > self.adaptive_hold:

@@ -30,7 +30,7 @@ from .base import (
     params_dict,
     resolve_robot_defaults,
 )
-from .checks import Ranges, check_file, check_params
+from .checks import SHIPPED_POLICIES, Ranges, check_file, check_params
 from .tree import finish_path
 
 
@@ -44,14 +44,16 @@ class DPConfig:
                               "default (paper: 500 policy calls = car 4,000, ant 1,000 steps)")
     parallel_rollouts: int = param(8, "rollouts advanced together in one batched policy call")
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
-    checkpoint: str = param("", "policy checkpoint path; empty = the one shipped in the package")
+    checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one; "
+                                "empty = the robot's default (its shipped one-step student where "
+                                "one ships, else its flow policy)")
 
     RANGES: ClassVar[Ranges] = {"execute_steps": (0, None), "max_steps": (0, None),
                                 "parallel_rollouts": (1, None), "euler_steps": (1, None)}
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
-        check_file(self, "checkpoint")
+        check_file(self, "checkpoint", SHIPPED_POLICIES)
 
 
 class DP:

@@ -45,6 +45,7 @@ SPEC = register_robot(RobotSpec(
     scalar_hooks="ditree_envs.car.robot:scalar_hooks",
     planner_defaults=PLANNER_DEFAULTS,
     checkpoint="carmaze.pt",
+    student_checkpoint="carmaze_onestep.pt",
     dataset_id="ditree/carmaze-train-expert-v0",
     expert=ExpertSpec(help="expert CarMaze episodes (grid path + pure pursuit)",
                       run="ditree_envs.experts.cli:run_car", max_steps=1500),

@@ -2,7 +2,8 @@
 
     python -m planners.learning.distill car --out runs/distill/car_onestep.pt
         [--teacher CKPT] [--maps 120] [--train-maze 40] [--seed 100000] [--budget 1.5]
-        [--minutes 10] [--ship] [--force]
+        [--minutes 10] [--force]
+    python -m planners.learning.distill car --ship --force      # the shipped student
 
 On the car, the velocity network is about 90 % of DiTree's planning time
 (``python -m benchmarks.profile_ditree``). With one Euler step the flow model is a function
@@ -214,7 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("robot")
-    p.add_argument("--out", required=True, help="the student checkpoint to write (.pt; the graph beside it)")
+    p.add_argument("--out", help="the student checkpoint to write (.pt; the graph beside it)")
+    p.add_argument("--ship", action="store_true",
+                   help="write it as the robot's shipped student (planners/checkpoints/, the registry's "
+                        "student_checkpoint), which DiTree and DP then plan with by default")
     p.add_argument("--teacher", default=None, help="flow checkpoint (default: the robot's shipped one)")
     p.add_argument("--maps", type=int, default=120, help="generated training maps to collect on")
     p.add_argument("--train-maze", type=int, default=40, help="random queries on the training maze")
@@ -225,7 +229,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--head-weight", type=float, default=4.0)
     p.add_argument("--force", action="store_true", help="overwrite --out")
     a = p.parse_args(argv)
-    out = Path(a.out)
+    if a.ship == bool(a.out):
+        p.error("give either --out PATH or --ship")
+    if a.ship:
+        from importlib import resources
+
+        from ditree_envs.robots import get_robot
+
+        spec = get_robot(a.robot)
+        if not spec.student_checkpoint:
+            p.error(f"robot {a.robot!r} names no student_checkpoint in its registry entry")
+        if a.teacher:
+            p.error("--ship distils the shipped flow policy; leave out --teacher")
+        out = Path(str(resources.files("planners") / "checkpoints" / spec.student_checkpoint))
+    else:
+        out = Path(a.out)
     if out.exists() and not a.force:
         p.error(f"{out} exists; pass --force to overwrite it")
     if out.suffix != ".pt":
@@ -249,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(data)} rows in {t_collect:.0f} s; fitting for {a.minutes:g} min")
     cfg = student_config(teacher.model_config)
     model, record = fit(data, cfg, a.minutes, a.head_steps, a.head_weight)
-    record.update(teacher=str(teacher_path), teacher_sha256=_sha256(teacher_path),
+    record.update(teacher=teacher_path.name, teacher_sha256=_sha256(teacher_path),
                   collect_s=round(t_collect, 1), maps=a.maps, train_maze=a.train_maze, seed=a.seed,
                   budget_s=a.budget)
     ckpt = Checkpoint(robot=a.robot, model_config=cfg, normalization=teacher.normalization,

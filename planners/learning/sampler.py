@@ -10,6 +10,7 @@ planner is reproducible.
 
 from __future__ import annotations
 
+import warnings
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import numpy as np
 
 from ditree_envs.robots import find_robot, get_robot, robot_names
 
+from ..checks import SHIPPED_POLICIES
 from .checkpoint import CheckpointError
 from .features import robot_features
 from .policy import FlowPolicy
@@ -28,21 +30,82 @@ def shipped_robots() -> list[str]:
     return [r for r in robot_names() if get_robot(r).checkpoint]
 
 
-def default_checkpoint(robot: str = "car") -> Path:
-    """The checkpoint shipped inside the package for ``robot`` (``planners/checkpoints/``, the
-    file its registry entry names: :attr:`ditree_envs.robots.RobotSpec.checkpoint`).
+SHIPPED_KINDS = SHIPPED_POLICIES  # the named shipped policies a ``checkpoint`` may take
+
+
+def _shipped(robot: str, file: str | None, what: str) -> Path:
+    if not file:
+        raise CheckpointError(f"no {what} ships for robot {robot!r} (shipped: {shipped_robots()})")
+    path = Path(str(resources.files("planners") / "checkpoints" / file))
+    if not path.is_file():
+        raise CheckpointError(f"the shipped {what} {path} is missing; reinstall ditree or "
+                              f"train one with `ditree-train {robot} --ship`")
+    return path
+
+
+def default_checkpoint(robot: str = "car", kind: str = "flow") -> Path:
+    """A checkpoint shipped inside the package for ``robot`` (``planners/checkpoints/``, the
+    files its registry entry names: :class:`ditree_envs.robots.RobotSpec`).
+
+    ``kind`` "flow" is the flow-matching policy (``spec.checkpoint``), "student" its one-step
+    student (``spec.student_checkpoint``), "auto" the student where one ships, else the flow.
 
     Raises:
-        CheckpointError: no checkpoint ships for this robot, or its file is missing.
+        CheckpointError: no such checkpoint ships for this robot, or its file is missing.
     """
+    if kind not in ("auto", *SHIPPED_KINDS):
+        raise ValueError(f"unknown shipped checkpoint kind {kind!r}; choose from auto, {', '.join(SHIPPED_KINDS)}")
     spec = find_robot(robot)
     if spec is None or not spec.checkpoint:
         raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {shipped_robots()})")
-    path = Path(str(resources.files("planners") / "checkpoints" / spec.checkpoint))
-    if not path.is_file():
-        raise CheckpointError(f"the shipped policy checkpoint {path} is missing; reinstall ditree or "
-                              f"train one with `ditree-train {robot} --ship`")
-    return path
+    if kind == "student" or (kind == "auto" and spec.student_checkpoint):
+        return _shipped(robot, spec.student_checkpoint, "one-step student policy")
+    return _shipped(robot, spec.checkpoint, "policy checkpoint")
+
+
+def teacher_sha256(policy: FlowPolicy) -> str | None:
+    """The SHA-256 of the flow checkpoint a distilled policy was fitted to (None: not distilled)."""
+    training = policy.checkpoint.training if policy.checkpoint is not None else {}
+    return (training.get("distillation") or {}).get("teacher_sha256")
+
+
+def load_shipped(robot: str, **policy_kw: Any) -> FlowPolicy:
+    """The robot's default policy: its shipped student while that is the student of the shipped
+    flow checkpoint (the teacher's SHA-256 it records matches the file), else the flow, with a
+    warning when a student ships but was distilled from other weights (retrained or re-shipped
+    without ``python -m planners.learning.distill ROBOT --ship``)."""
+    spec = find_robot(robot)
+    flow = default_checkpoint(robot, "flow")
+    if spec is not None and spec.student_checkpoint:
+        student = FlowPolicy.from_checkpoint(default_checkpoint(robot, "student"), robot=robot, **policy_kw)
+        if teacher_sha256(student) == _file_sha256(flow):
+            return student
+        key = f"stale-student:{flow}"
+        if key not in _WARNED:
+            _WARNED.add(key)
+            warnings.warn(f"the shipped one-step student of the {robot} was distilled from other weights "
+                          f"than {flow.name}; planning with the flow policy (distil it again with "
+                          f"`python -m planners.learning.distill {robot} --ship`)", RuntimeWarning, stacklevel=3)
+    return FlowPolicy.from_checkpoint(flow, robot=robot, **policy_kw)
+
+
+def resolve_checkpoint(robot: str, checkpoint: str | Path | None, **policy_kw: Any) -> FlowPolicy:
+    """A planner's ``checkpoint`` setting -> the policy: None or "" the robot's default
+    (:func:`load_shipped`), "flow" / "student" that shipped file, else a path."""
+    if not checkpoint:
+        return load_shipped(robot, **policy_kw)
+    if str(checkpoint) in SHIPPED_KINDS:
+        return FlowPolicy.from_checkpoint(default_checkpoint(robot, str(checkpoint)), robot=robot, **policy_kw)
+    return FlowPolicy.from_checkpoint(checkpoint, robot=robot, **policy_kw)
+
+
+_WARNED: set[str] = set()
+
+
+def _file_sha256(path: Path) -> str:
+    from .graph import file_sha256
+
+    return file_sha256(path)
 
 
 class FlowSampler:
@@ -50,7 +113,8 @@ class FlowSampler:
 
     Args:
         policy: a loaded :class:`FlowPolicy`, or None to load ``checkpoint``.
-        checkpoint: a checkpoint path; None means the one shipped for ``robot``.
+        checkpoint: a checkpoint path, "flow" or "student" (a shipped one); None means the
+            robot's default (:func:`load_shipped`: its student where one ships).
         robot: the robot the policy must be trained for.
         goal_bias: probability that a row's policy target is the problem's goal instead of the
             tree's target, drawn per row ("diffusion goal bias"; the paper's 0.85 means the true
@@ -71,8 +135,7 @@ class FlowSampler:
                  robot: str = "car", goal_bias: float = 0.85, execute_steps: int = 8,
                  edge_steps: int = 64, **policy_kw: Any):
         if policy is None:
-            path = checkpoint if checkpoint is not None else default_checkpoint(robot)
-            policy = FlowPolicy.from_checkpoint(path, robot=robot, **policy_kw)
+            policy = resolve_checkpoint(robot, checkpoint, **policy_kw)
         elif policy.robot != robot:
             raise CheckpointError(f"the policy was trained for robot {policy.robot!r}, not {robot!r}")
         if not 0.0 <= goal_bias <= 1.0:

@@ -104,3 +104,24 @@ def test_distillation_refuses_maps_outside_the_training_seeds(tmp_path):
     with pytest.raises(ValueError, match="outside the training range"):
         main(["car", "--out", str(tmp_path / "s.pt"), "--seed", "1000", "--maps", "2"])
     assert not (tmp_path / "s.pt").exists()
+
+
+def test_the_shipped_student_is_the_default_while_it_is_the_student_of_the_shipped_flow(monkeypatch):
+    from planners import make_planner
+    from planners.learning import sampler
+
+    student = sampler.load_shipped("car")
+    assert student.cfg.architecture == "one-step" and student.backend == "graph"
+    assert sampler.teacher_sha256(student) == sampler._file_sha256(default_checkpoint("car", "flow"))
+    assert make_planner("ditree")._backbone("car").sampler.policy.cfg.architecture == "one-step"
+    assert make_planner("ditree", checkpoint="flow")._backbone("car").sampler.policy.cfg.architecture == "unet"
+    dp = make_planner("dp", checkpoint="student")
+    assert dp._sampler("car").policy.cfg.architecture == "one-step"
+    # a flow policy retrained (or re-shipped) after the student: the student is stale
+    monkeypatch.setattr(sampler, "_file_sha256", lambda path: "0" * 64)
+    monkeypatch.setattr(sampler, "_WARNED", set())
+    with pytest.warns(RuntimeWarning, match="distilled from other weights than carmaze.pt"):
+        policy = sampler.load_shipped("car")
+    assert policy.cfg.architecture == "unet"
+    with pytest.raises(ValueError, match="'fastest' is not a file \\(or one of flow, student\\)"):
+        make_planner("ditree", checkpoint="fastest")
