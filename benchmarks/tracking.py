@@ -347,7 +347,11 @@ def video_frames(robot: str, scenario, problem, planned: np.ndarray,
 def write_video(frames: list[np.ndarray], path: Path, fps: float) -> Path:
     """An MP4 where an encoder is installed (imageio's ffmpeg plugin), else a GIF; returns the
     file written."""
+    from PIL import Image
+
     path.parent.mkdir(parents=True, exist_ok=True)
+    # a poster frame (the last one) for pages that show a still with a link
+    Image.fromarray(frames[-1]).save(path.with_suffix(".png"), optimize=True)
     try:
         import imageio.v3 as iio
         import imageio_ffmpeg  # noqa: F401
@@ -356,13 +360,10 @@ def write_video(frames: list[np.ndarray], path: Path, fps: float) -> Path:
         return mp4
     except ImportError:
         pass
-    from PIL import Image
     gif = path.with_suffix(".gif")
     images = [Image.fromarray(f).quantize(colors=48, method=Image.Quantize.MEDIANCUT) for f in frames]
     images[0].save(gif, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0,
                    optimize=True)
-    # a poster frame for pages that show a still with a link
-    Image.fromarray(frames[-1]).save(gif.with_suffix(".png"), optimize=True)
     return gif
 
 
@@ -499,12 +500,21 @@ def tracking_sections(directory: str | Path) -> list:
                         table=Table(headers, rows, text_columns=3))]
     vids = df[df["video"].fillna("") != ""]
     if len(vids):
-        gallery = [(str(v["video"]), f"{v['planner']} {v['scenario']} #{v['trial']} {v['controller']} "
-                    f"L{format_value(float(v['level']))}: "
-                    f"{'reached' if v['reached'] else ('collided' if v['collided'] else 'not reached')}")
-                   for _, v in vids.iterrows()]
-        sections.append(Section("Execution videos", "Planned path blue, executed trail orange.",
-                                gallery=gallery, terminal=False, level=3))
+        gallery, movies = [], []
+        for _, v in vids.iterrows():
+            caption = (f"{v['planner']} {v['scenario']} #{v['trial']} {v['controller']} "
+                       f"L{format_value(float(v['level']))}: "
+                       f"{'reached' if v['reached'] else ('collided' if v['collided'] else 'not reached')}")
+            video = str(v["video"])
+            if video.endswith(".gif"):  # an image: shown as it is
+                gallery.append((video, caption))
+            else:  # a movie: its poster frame, and the file listed
+                gallery.append((str(Path(video).with_suffix(".png")), caption))
+                movies.append(video)
+        text = "Planned path blue, executed trail orange (GIFs play in the page)."
+        if movies:
+            text += " Movies (the images are their last frames): " + ", ".join(movies)
+        sections.append(Section("Execution videos", text, gallery=gallery, terminal=False, level=3))
     return sections
 
 
