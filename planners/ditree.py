@@ -33,7 +33,7 @@ by more than half (docs/planners.md).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 from ditree_envs.problem import PlanningProblem
@@ -66,16 +66,17 @@ class DiTreeConfig(BackboneConfig):
     checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one; "
                                 "empty = the robot's default (its shipped one-step student where "
                                 "one ships, else its flow policy)")
-    proposal: str = param("policy", "where expansions get their actions: 'policy' (every row; "
-                                    "uniform_fraction mixes in a fixed share of uniform rows) or "
-                                    "'adaptive' (per region, a bandit between the policy and "
-                                    "uniform actions on how often each one's edges are kept)")
+    proposal: str = param("", "where expansions get their actions: 'policy' (every row; "
+                              "uniform_fraction mixes in a fixed share of uniform rows) or "
+                              "'adaptive' (per region, a bandit between the policy and uniform "
+                              "actions on how often each one's edges are kept); empty: the robot's "
+                              "default (car adaptive, ant policy)")
     adaptive_region_m: float = param(2.0, "side of an adaptive proposal's regions [m]")
     adaptive_bonus: float = param(0.15, "how much more often uniform edges must be kept in a region "
                                         "before the adaptive proposal prefers them to the policy")
-    adaptive_hold: int = param(8, "env steps each uniform action of the adaptive proposal is held")
-    adaptive_ramp: int = param(0, "steps over which the adaptive proposal's uniform actions ramp "
-                                  "from the previous action (0 = jump)")
+    adaptive_hold: int = param(32, "env steps each uniform action of the adaptive proposal is held")
+    adaptive_ramp: int = param(16, "steps over which the adaptive proposal's uniform actions ramp "
+                                   "from the previous action (0 = jump)")
 
     RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "diffusion_goal_bias": (0.0, 1.0),
                                 "uniform_fraction": (0.0, 1.0), "edge_steps": (0, None),
@@ -87,7 +88,7 @@ class DiTreeConfig(BackboneConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_file(self, "checkpoint", SHIPPED_POLICIES)
-        if self.proposal not in self.PROPOSALS:
+        if self.proposal and self.proposal not in self.PROPOSALS:
             raise ValueError(f"proposal must be one of {', '.join(self.PROPOSALS)}, got {self.proposal!r}")
         if self.adaptive_ramp > self.adaptive_hold:
             raise ValueError(f"adaptive_ramp ({self.adaptive_ramp}) must not exceed adaptive_hold "
@@ -106,16 +107,29 @@ class DiTree:
         self.cfg = DiTreeConfig(**params)
         self._backbones: dict[str, RRTBackbone] = {}
         self._load_s: dict[str, float] = {}
+        self._policies: dict[str, object] = {}
+
+    def policy(self, robot: str):
+        """The :class:`~planners.learning.policy.FlowPolicy` this planner samples with for
+        ``robot`` (loaded on first use)."""
+        self._backbone(robot)
+        return self._policies[robot]
 
     def _backbone(self, robot: str) -> RRTBackbone:
         if robot not in self._backbones:
             t0 = time.perf_counter()
             from .learning.sampler import FlowSampler  # torch only when DiTree is used
-            c = resolve_robot_defaults(self.cfg, "ditree", robot)
+            c = self.cfg
+            if not c.proposal and c.uniform_fraction > 0:
+                c = replace(c, proposal="policy")  # a fixed uniform share asks for the mixture
+            c = resolve_robot_defaults(c, "ditree", robot)
+            if not c.proposal:
+                c = replace(c, proposal="policy")  # a robot without a default
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
             self._backend = sampler.policy.backend
+            self._policies[robot] = sampler.policy
             if c.proposal == "adaptive":
                 uniform = UniformSampler(c.edge_steps, hold=c.adaptive_hold, ramp=c.adaptive_ramp)
                 sampler = AdaptiveSampler(sampler, uniform,

@@ -113,8 +113,8 @@ def test_the_shipped_student_is_the_default_while_it_is_the_student_of_the_shipp
     student = sampler.load_shipped("car")
     assert student.cfg.architecture == "one-step" and student.backend == "graph"
     assert sampler.teacher_sha256(student) == sampler._file_sha256(default_checkpoint("car", "flow"))
-    assert make_planner("ditree")._backbone("car").sampler.policy.cfg.architecture == "one-step"
-    assert make_planner("ditree", checkpoint="flow")._backbone("car").sampler.policy.cfg.architecture == "unet"
+    assert make_planner("ditree").policy("car").cfg.architecture == "one-step"
+    assert make_planner("ditree", checkpoint="flow").policy("car").cfg.architecture == "unet"
     dp = make_planner("dp", checkpoint="student")
     assert dp._sampler("car").policy.cfg.architecture == "one-step"
     # a flow policy retrained (or re-shipped) after the student: the student is stale

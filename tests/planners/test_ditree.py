@@ -13,7 +13,7 @@ from ditree_envs.problem import PlanningProblem  # noqa: E402
 from planners import make_planner  # noqa: E402
 from planners.learning.checkpoint import CheckpointError  # noqa: E402
 from planners.learning.sampler import FlowSampler  # noqa: E402
-from planners.samplers import MixtureSampler, UniformSampler  # noqa: E402
+from planners.samplers import AdaptiveSampler, MixtureSampler, UniformSampler  # noqa: E402
 
 OPEN = [[1] * 7] + [[1, 0, 0, 0, 0, 0, 1] for _ in range(5)] + [[1] * 7]
 ELL = [
@@ -35,6 +35,12 @@ def _problem(grid, start, heading, goal) -> PlanningProblem:
     maze = Maze.load(grid, name="tiny")
     return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world(start), heading),
                            maze.cell_to_world(goal), CAR.goal_tolerance, name="tiny")
+
+
+def _has_mujoco() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("mujoco") is not None
 
 
 def _check_path(problem: PlanningProblem, result) -> None:
@@ -87,7 +93,9 @@ def test_ditree_is_reproducible_for_a_seed():
 
 def test_uniform_fraction_sends_a_share_of_the_expansions_to_uniform_actions():
     problem = _problem(OPEN, (1, 1), 0.0, (5, 5))
-    assert isinstance(make_planner("ditree")._backbone("car").sampler, FlowSampler)
+    assert isinstance(make_planner("ditree", proposal="policy")._backbone("car").sampler, FlowSampler)
+    assert isinstance(make_planner("ditree")._backbone("car").sampler, AdaptiveSampler)  # the car's default
+    assert isinstance(make_planner("ditree")._backbone("ant").sampler, FlowSampler) if _has_mujoco() else True
     calls: dict[float, dict[str, int]] = {}
     for fraction in (0.5, 1.0):
         planner = make_planner("ditree", uniform_fraction=fraction)
