@@ -272,7 +272,8 @@ def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
     ex = OnlineExecutor(planner, OnlineConfig(execute_s=cfg.execute_s, budget_s=budget))
     res = ex.run(problem, int(row["seed"]), world_run, first_plan=first)
     out = summarise(problem, v.states, res.states, res.collided,
-                    {"replans": res.replans, "stop": res.stop, "planning_s": res.planning_s})
+                    {"replans": res.replans, "stop": res.stop, "planning_s": res.planning_s,
+                     "plans": res.plans})
     return out
 
 
@@ -318,10 +319,11 @@ def _mark(img: np.ndarray, rows, cols, color, r: int) -> None:
             img[np.clip(rows + dr, 0, img.shape[0] - 1), np.clip(cols + dc, 0, img.shape[1] - 1)] = color
 
 
-def video_frames(robot: str, scenario, problem, planned: np.ndarray,
-                 executed: np.ndarray) -> list[np.ndarray]:
+def video_frames(robot: str, scenario, problem, planned: np.ndarray, executed: np.ndarray,
+                 replans: list[tuple[int, np.ndarray]] | None = None) -> list[np.ndarray]:
     """Frames of an execution from the env's own rendering, the planned path (blue) and the
-    executed trail (orange) drawn on it."""
+    executed trail (orange) drawn on it; with ``replans`` (``(step, states)`` of each plan of an
+    online run) the first plan pale and the plan being executed blue."""
     env = _render_env(robot, scenario)
     try:
         env.reset(seed=0)
@@ -336,7 +338,13 @@ def video_frames(robot: str, scenario, problem, planned: np.ndarray,
             env.unwrapped.set_state(executed[i])
             img = np.array(env.render(), dtype=np.uint8)
             r = max(1, img.shape[1] // 400)
-            _mark(img, *_pixels(problem.maze, img.shape, pxy), (40, 90, 220), r)
+            current = [s for step, s in (replans or []) if step <= i]
+            if len(current) > 1:
+                _mark(img, *_pixels(problem.maze, img.shape, pxy), (170, 190, 235), r)
+                cxy = problem.robot.position(current[-1])
+                _mark(img, *_pixels(problem.maze, img.shape, cxy), (40, 90, 220), r)
+            else:
+                _mark(img, *_pixels(problem.maze, img.shape, pxy), (40, 90, 220), r)
             _mark(img, *_pixels(problem.maze, img.shape, exy[: i + 1]), (240, 140, 20), r)
             frames.append(_fit(img, MAX_VIDEO_PX))
         return frames
@@ -427,7 +435,7 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
                     stem = artefact_stem(row["planner"], row["scenario"], int(row["trial"]))
                     name = f"videos/{stem}_{c}_L{format_value(float(lvl))}_{pseed}"
                     frames = video_frames(robot, _scenario_of(row, directory), problem, v.states,
-                                          ex.states)
+                                          ex.states, ex.extra.get("plans"))
                     stride = max(1, int(math.ceil(len(ex.states) / MAX_FRAMES)))
                     fps = min(25.0, 1.0 / (problem.dt * stride))
                     written = write_video(frames, directory / name, fps=fps)

@@ -128,11 +128,15 @@ def solved_folder(tmp_path, scenario_file):
 
 
 def test_track_writes_rows_and_resumes(solved_folder):
-    cfg = TrackConfig(solved_folder, controllers=["open-loop", "tracker"], levels=[0.0, 1.0])
+    cfg = TrackConfig(solved_folder, controllers=["open-loop", "tracker"], levels=[0.0, 1.0],
+                      video=True, video_limit=1)
     counts = run_tracking(cfg, echo=False)
     assert counts["runs"] == 4 and counts["not_reproduced"] == 0
     df = load_tracking(solved_folder)
     assert len(df) == 4 and df["reproduced"].all()
+    for video in df["video"]:  # one per controller x level; GIF without an encoder, and a poster
+        assert (solved_folder / video).stat().st_size > 0
+        assert (solved_folder / video).with_suffix(".png").is_file()
     nominal = df[df["level"] == 0.0]
     assert nominal["reached"].all() and (nominal["max_deviation_m"] < 1e-9).all()
     perturbed = df[(df["level"] == 1.0)].set_index("controller")
