@@ -7,12 +7,14 @@ otherwise the tree's random target), for a 64-step edge built closed-loop ``exec
 at a time with a fresh local map per chunk. Every state of the edge is checked for collision, so
 returned paths are collision-free and dynamically feasible whatever the policy proposes.
 
-Tunables left at 0 (None for ``keep_valid_prefix`` and ``max_failures``) take the robot's
-default (its ``planner_defaults["ditree"]`` in the robot registry, :mod:`ditree_envs.robots`):
-the car executes 16 actions per policy call on 64-step edges, drops colliding edges and retires a
-node after 2 of them; the ant executes 4 of its 16-action chunks on 32-step edges, keeps the
-valid prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the tree
-grows: docs/planners.md) and never retires a node. The results record the resolved values.
+Tunables left at 0 (None for ``keep_valid_prefix`` and ``max_failures``, "" for ``proposal``)
+take the robot's default (its ``planner_defaults["ditree"]`` in the robot registry,
+:mod:`ditree_envs.robots`): the car expands 16 nodes per iteration, executes 16 actions per
+policy call on 64-step edges, drops colliding edges, retires a node after 2 of them and uses the
+adaptive proposal; the ant expands 8, executes 4 of its 16-action chunks on 32-step edges, keeps
+the valid prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the
+tree grows: docs/planners.md), never retires a node and asks the policy for every row. The
+results record the resolved values.
 
 Loading the policy (once per planner object: about 0.1 s from the checkpoint's exported graph,
 with no torch import; a few seconds when it must fall back to torch) happens in :meth:`prepare`
@@ -20,14 +22,19 @@ or at the first ``plan``, before the budget's clock starts, as a deployed planne
 once; ``PlanResult.extra["policy_load_s"]`` records it, and the harness counts it in the cold
 time (``cold_time_to_solution_s``).
 
-Beyond the paper's code (measured on the validation scenarios, docs/planners.md): several
-expansions share one batched policy call (``batch_size`` 8), and 16 actions are executed per policy
-call instead of 8 (half the network calls; median time to solution on the validation scenarios
-0.28 s against 0.54 s). Keeping the valid prefix of a colliding edge and mixing in uniform random
-expansions were measured too and made it slower; both stay available as tunables. On the car a
-node is retired from selection after 2 dropped expansions (``max_failures``): the nearest-node
-rule keeps choosing frontier nodes that face a wall, and retiring them cut the slowest tuning runs
-by more than half (docs/planners.md).
+Beyond the paper's code (measured on validation queries only: docs/planners.md, docs/speed.md):
+
+* several expansions share one batched policy call (``batch_size``), and 16 actions are executed
+  per policy call instead of 8 (half the network calls);
+* on the car a node is retired from selection after 2 dropped expansions (``max_failures``): the
+  nearest-node rule keeps choosing frontier nodes that face a wall;
+* the car plans by default with the shipped one-step student of its flow policy
+  (``carmaze_onestep.pt``, :mod:`planners.learning.distill`), about 30 times cheaper per chunk
+  (``checkpoint="flow"`` plans with the flow model);
+* the car's ``proposal`` is ``"adaptive"`` (:class:`~planners.samplers.AdaptiveSampler`): per
+  2 m region a bandit sends a row to uniform actions (held 32 steps, ramped over 16 from the
+  previous action so the path stays smooth) where uniform edges are kept clearly more often than
+  the policy's, e.g. on open floors with boxes unlike the training corridors.
 """
 
 from __future__ import annotations
@@ -48,6 +55,8 @@ from .tree import BackboneConfig, RRTBackbone
 class DiTreeConfig(BackboneConfig):
     """Backbone tunables plus the learned sampler's."""
 
+    batch_size: int = param(0, "expansions per iteration, one batched policy call per chunk; 0: the "
+                               "robot's default (car 16, ant 8)")
     diffusion_goal_bias: float = param(0.85, "probability that an edge's policy target is the true "
                                              "goal rather than the tree's random target (paper: 0.85)")
     keep_valid_prefix: bool | None = param(None, "on a collision keep the edge up to the last valid "
@@ -80,7 +89,7 @@ class DiTreeConfig(BackboneConfig):
 
     RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "diffusion_goal_bias": (0.0, 1.0),
                                 "uniform_fraction": (0.0, 1.0), "edge_steps": (0, None),
-                                "execute_steps": (0, None), "euler_steps": (1, None),
+                                "execute_steps": (0, None), "euler_steps": (1, None), "batch_size": (0, None),
                                 "adaptive_region_m": (1e-3, None), "adaptive_bonus": (-1.0, 1.0),
                                 "adaptive_hold": (1, None), "adaptive_ramp": (0, None)}
     PROPOSALS: ClassVar[tuple[str, ...]] = ("policy", "adaptive")
@@ -103,7 +112,6 @@ class DiTree:
     name = "ditree"
 
     def __init__(self, **params):
-        params.setdefault("batch_size", 8)
         self.cfg = DiTreeConfig(**params)
         self._backbones: dict[str, RRTBackbone] = {}
         self._load_s: dict[str, float] = {}
@@ -124,7 +132,9 @@ class DiTree:
                 c = replace(c, proposal="policy")  # a fixed uniform share asks for the mixture
             c = resolve_robot_defaults(c, "ditree", robot)
             if not c.proposal:
-                c = replace(c, proposal="policy")  # a robot without a default
+                c = replace(c, proposal="policy")  # a robot without defaults
+            if not c.batch_size:
+                c = replace(c, batch_size=8)
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
