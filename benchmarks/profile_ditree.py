@@ -194,7 +194,8 @@ def summarise(prof: Profile, trials: list[dict]) -> str:
         calls, rows = prof.calls.get(p, 0), prof.rows.get(p, 0)
         per_row = f"{1e6 * leaf[p] / rows:8.1f}" if rows else f"{'':>8}"
         rpc = f"{rows / calls:9.1f}" if calls and rows else f"{'':>9}"
-        lines.append(f"{p:<18} {leaf[p]:8.3f} {100 * leaf[p] / max(total, 1e-12):6.1f}% {calls:7d} {rpc} {per_row}")
+        share = 100 * leaf[p] / max(total, 1e-12)
+        lines.append(f"{p:<18} {leaf[p]:8.3f} {share:6.1f}% {calls:7d} {rpc} {per_row}")
     lines.append("")
     lines.append(f"{'group':<12} {'trials':>6} {'solved':>6} {'median s':>9} {'mean s':>8} {'length m':>9}"
                  f" {'smooth':>7} {'clear m':>8} {'uniform rows':>12}")
@@ -301,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
             base = trials
         else:
             g, m = paired_ratio(base, trials)
-            print(f"planning time / {next(iter(results))}'s, paired by trial: geometric mean {g:.2f}, median {m:.2f}")
+            print(f"planning time / {next(iter(results))}'s, paired by trial: geometric mean {g:.2f}, "
+                  f"median {m:.2f}")
     return 0
 
 

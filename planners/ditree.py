@@ -103,7 +103,8 @@ class DiTreeConfig(BackboneConfig):
             raise ValueError(f"adaptive_ramp ({self.adaptive_ramp}) must not exceed adaptive_hold "
                              f"({self.adaptive_hold})")
         if self.proposal == "adaptive" and self.uniform_fraction > 0:
-            raise ValueError("proposal='adaptive' chooses the uniform share itself; leave uniform_fraction at 0")
+            raise ValueError("proposal='adaptive' chooses the uniform share itself; leave "
+                             "uniform_fraction at 0")
 
 
 class DiTree:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-
 #: The network kinds a checkpoint may hold (:attr:`ModelConfig.architecture`).
 ARCHITECTURES = ("unet", "one-step")
 
@@ -51,7 +50,8 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:
-            raise ValueError(f"unknown architecture {self.architecture!r}; choose from {', '.join(ARCHITECTURES)}")
+            raise ValueError(f"unknown architecture {self.architecture!r}; choose from "
+                             f"{', '.join(ARCHITECTURES)}")
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -199,7 +199,8 @@ def fit(data: Rollouts, cfg, minutes: float, head_steps: int, head_weight: float
             held_loss = float(np.mean([loss_of(model, held[j:j + 4096]).item()
                                        for j in range(0, len(held), 4096)]))
         history.append([epoch, steps, round(time.perf_counter() - t0, 1), held_loss])
-        log(f"  epoch {epoch}: {steps} steps, {time.perf_counter() - t0:.0f} s, held-out loss {held_loss:.5f}")
+        log(f"  epoch {epoch}: {steps} steps, {time.perf_counter() - t0:.0f} s, "
+            f"held-out loss {held_loss:.5f}")
     record = {"kind": "distilled", "rows": int(n), "held_out_rows": int(len(held)), "steps": steps,
               "epochs": epoch, "minutes": round((time.perf_counter() - t0) / 60, 2),
               "held_out_loss": history[-1][3] if history else None, "history": history,
@@ -222,10 +223,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--teacher", default=None, help="flow checkpoint (default: the robot's shipped one)")
     p.add_argument("--maps", type=int, default=120, help="generated training maps to collect on")
     p.add_argument("--train-maze", type=int, default=40, help="random queries on the training maze")
-    p.add_argument("--seed", type=int, default=100_000, help="batch seed of the generated maps (training range)")
+    p.add_argument("--seed", type=int, default=100_000,
+                   help="batch seed of the generated maps (training range)")
     p.add_argument("--budget", type=float, default=1.5, help="planning budget per collection query [s]")
     p.add_argument("--minutes", type=float, default=10.0, help="fitting time on one thread")
-    p.add_argument("--head-steps", type=int, default=16, help="leading actions weighted more (executed per call)")
+    p.add_argument("--head-steps", type=int, default=16,
+                   help="leading actions weighted more (executed per call)")
     p.add_argument("--head-weight", type=float, default=4.0)
     p.add_argument("--force", action="store_true", help="overwrite --out")
     a = p.parse_args(argv)

@@ -54,7 +54,8 @@ def default_checkpoint(robot: str = "car", kind: str = "flow") -> Path:
         CheckpointError: no such checkpoint ships for this robot, or its file is missing.
     """
     if kind not in ("auto", *SHIPPED_KINDS):
-        raise ValueError(f"unknown shipped checkpoint kind {kind!r}; choose from auto, {', '.join(SHIPPED_KINDS)}")
+        raise ValueError(f"unknown shipped checkpoint kind {kind!r}; choose from auto, "
+                         f"{', '.join(SHIPPED_KINDS)}")
     spec = find_robot(robot)
     if spec is None or not spec.checkpoint:
         raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {shipped_robots()})")
@@ -85,7 +86,8 @@ def load_shipped(robot: str, **policy_kw: Any) -> FlowPolicy:
             _WARNED.add(key)
             warnings.warn(f"the shipped one-step student of the {robot} was distilled from other weights "
                           f"than {flow.name}; planning with the flow policy (distil it again with "
-                          f"`python -m planners.learning.distill {robot} --ship`)", RuntimeWarning, stacklevel=3)
+                          f"`python -m planners.learning.distill {robot} --ship`)", RuntimeWarning,
+                          stacklevel=3)
     return FlowPolicy.from_checkpoint(flow, robot=robot, **policy_kw)
 
 
@@ -95,7 +97,8 @@ def resolve_checkpoint(robot: str, checkpoint: str | Path | None, **policy_kw: A
     if not checkpoint:
         return load_shipped(robot, **policy_kw)
     if str(checkpoint) in SHIPPED_KINDS:
-        return FlowPolicy.from_checkpoint(default_checkpoint(robot, str(checkpoint)), robot=robot, **policy_kw)
+        path = default_checkpoint(robot, str(checkpoint))
+        return FlowPolicy.from_checkpoint(path, robot=robot, **policy_kw)
     return FlowPolicy.from_checkpoint(checkpoint, robot=robot, **policy_kw)
 
 
