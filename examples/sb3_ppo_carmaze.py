@@ -98,29 +98,42 @@ class GeodesicShaping(gym.Wrapper):
         return obs, reward + shaped, terminated, truncated, info
 
 
-def make_env(env_id: str, episode_steps: int | None = None, shaping: bool = True) -> gym.Env:
-    """``env_id`` wrapped for SB3: flat observation, actions in [-1, 1], shaping, time limit."""
+def make_env(env_id: str, episode_steps: int | None = None, shaping: bool | dict = True) -> gym.Env:
+    """``env_id`` wrapped for SB3: flat observation, actions in [-1, 1], shaping (a dict: the
+    :class:`GeodesicShaping` arguments), time limit."""
     env = gym.make(env_id, max_episode_steps=episode_steps) if episode_steps else gym.make(env_id)
     if shaping:
-        env = GeodesicShaping(env)
+        env = GeodesicShaping(env, **(shaping if isinstance(shaping, dict) else {}))
     ones = np.ones(env.action_space.shape, dtype=np.float32)
     env = gym.wrappers.RescaleAction(env, -ones, ones)
     return FlatObservation(env)
 
 
 def train(env_id: str, steps: int, seed: int = 0, episode_steps: int = 600, n_envs: int = 4,
-          out: Path | None = None, verbose: int = 0):
-    """PPO on ``env_id`` for ``steps`` environment steps (one CPU thread); returns the model."""
+          out: Path | None = None, verbose: int = 0, minutes: float | None = None,
+          shaping: dict | None = None, ent_coef: float = 0.0):
+    """PPO on ``env_id`` for ``steps`` environment steps, or until ``minutes`` of wall time have
+    passed (one CPU thread); returns the model (``model.num_timesteps``: the steps it took).
+    ``shaping``: :class:`GeodesicShaping` arguments (None: its defaults)."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
 
+    class WallClock(BaseCallback):
+        def __init__(self, seconds: float):
+            super().__init__()
+            self.end = time.perf_counter() + seconds
+
+        def _on_step(self) -> bool:
+            return time.perf_counter() < self.end
+
     torch.set_num_threads(1)
-    venv = make_vec_env(lambda: make_env(env_id, episode_steps), n_envs=n_envs, seed=seed)
+    venv = make_vec_env(lambda: make_env(env_id, episode_steps, shaping or True), n_envs=n_envs, seed=seed)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=5, learning_rate=3e-4,
-                gamma=0.995, gae_lambda=0.95, ent_coef=0.0, seed=seed, device="cpu", verbose=verbose,
+                gamma=0.995, gae_lambda=0.95, ent_coef=ent_coef, seed=seed, device="cpu", verbose=verbose,
                 policy_kwargs=dict(net_arch=[256, 256]))
-    model.learn(total_timesteps=steps)
+    model.learn(total_timesteps=steps, callback=WallClock(60 * minutes) if minutes else None)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         model.save(out / "model.zip")
@@ -153,6 +166,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train", default="CarMaze-Train-v0", help="env id to train on")
     p.add_argument("--steps", type=int, default=200_000, help="environment steps of training")
     p.add_argument("--episode-steps", type=int, default=600, help="training episode length")
+    p.add_argument("--minutes", type=float, default=None, help="stop training after this wall time")
+    p.add_argument("--collision-penalty", type=float, default=5.0, help="shaping: extra cost of a collision")
+    p.add_argument("--step-cost", type=float, default=0.001, help="shaping: cost per step")
+    p.add_argument("--ent-coef", type=float, default=0.0, help="PPO's entropy bonus")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--load", type=Path, default=None, help="evaluate this saved model, no training")
     p.add_argument("--eval", default="validation",
@@ -168,9 +185,12 @@ def main(argv: list[str] | None = None) -> int:
 
         model = PPO.load(args.load, device="cpu")
     else:
-        model = train(args.train, args.steps, args.seed, args.episode_steps, out=args.out)
+        shaping = {"penalty": args.collision_penalty, "step_cost": args.step_cost}
+        model = train(args.train, args.steps, args.seed, args.episode_steps, out=args.out,
+                      minutes=args.minutes, shaping=shaping, ent_coef=args.ent_coef)
     train_s = time.perf_counter() - t0
-    result = {"train": args.train, "steps": args.steps, "train_wall_s": round(train_s, 1),
+    result = {"train": args.train, "steps": int(model.num_timesteps), "train_wall_s": round(train_s, 1),
+              "args": {k: str(v) for k, v in vars(args).items()},
               "eval": evaluate(model, ids, args.episodes)}
     text = json.dumps(result, indent=1)
     print(text)
