@@ -45,7 +45,8 @@ def _split(values: list[str] | None) -> list[str]:
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="car", help="car (default) or ant")
+    p.add_argument("--robot", default="car",
+                   help="a robot of the robot registry: car (default), ant, or one a --plugin registers")
     p.add_argument("--planners", action="append", metavar="LIST",
                    help=f"comma-separated planner names, or 'all' (default: those of "
                         f"{','.join(DEFAULT_PLANNERS)} that are available)")
@@ -235,8 +236,6 @@ def cmd_run(args) -> int:
     from .runner import ROBOT_ENVS, BenchConfig, load_plugins, probe_planners, run_benchmark
     from .store import StoreError
 
-    if args.robot not in ROBOT_ENVS:
-        raise UsageError(f"unknown robot {args.robot!r}; choose from {', '.join(ROBOT_ENVS)}")
     _check_seconds("--time-limit", args.time_limit, zero_ok=False)
     if args.trials < 1:
         raise UsageError(f"--trials must be at least 1, got {args.trials}")
@@ -257,6 +256,8 @@ def cmd_run(args) -> int:
     except Exception as exc:  # noqa: BLE001  (any failure of a user's module is a usage error)
         raise UsageError(f"--plugin: cannot import {', '.join(plugins)}: "
                          f"{type(exc).__name__}: {exc}") from None
+    if args.robot not in ROBOT_ENVS:  # after the plugins, which may register robots
+        raise UsageError(f"unknown robot {args.robot!r}; choose from {', '.join(ROBOT_ENVS)}")
     scenarios = _resolve_scenarios(args, args.robot)
     registered = planner_names()
     planners, explicit = _resolve_planners(args, registered)
