@@ -86,20 +86,26 @@ class MixtureSampler:
 
     def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                rng: np.random.Generator, context=None):
-        K = len(states)
-        use_second = rng.random(K) < self.fraction
-        if not use_second.any():
-            return self.first.sample(problem, states, targets, rng=rng, context=context)
-        if use_second.all():
-            return self.second.sample(problem, states, targets, rng=rng, context=context)
-        a = self.first.sample(problem, states[~use_second], targets[~use_second], rng=rng,
-                              context=_subset(context, ~use_second))
-        b = self.second.sample(problem, states[use_second], targets[use_second], rng=rng,
-                               context=_subset(context, use_second))
-        out = np.empty((K,) + a.shape[1:])
-        out[~use_second] = a
-        out[use_second] = b
-        return out
+        use_second = rng.random(len(states)) < self.fraction
+        return split_rows(self.first, self.second, use_second, problem, states, targets, rng, context)
+
+
+def split_rows(first, second, use_second: np.ndarray, problem: PlanningProblem, states: np.ndarray,
+               targets: np.ndarray, rng: np.random.Generator, context=None) -> np.ndarray:
+    """Rows where ``use_second`` is True from ``second``, the others from ``first`` (each sampler
+    sees only its rows and their context), put back in their own rows."""
+    if not use_second.any():
+        return first.sample(problem, states, targets, rng=rng, context=context)
+    if use_second.all():
+        return second.sample(problem, states, targets, rng=rng, context=context)
+    a = first.sample(problem, states[~use_second], targets[~use_second], rng=rng,
+                     context=_subset(context, ~use_second))
+    b = second.sample(problem, states[use_second], targets[use_second], rng=rng,
+                      context=_subset(context, use_second))
+    out = np.empty((len(states),) + a.shape[1:])
+    out[~use_second] = a
+    out[use_second] = b
+    return out
 
 
 def _subset(context, mask: np.ndarray):
@@ -162,18 +168,7 @@ class AdaptiveSampler:
         use_uniform = draw[:, 1] > draw[:, 0] + self.policy_bonus
         self._pending = (use_uniform, keys)
         self.arm_counts += [int((~use_uniform).sum()), int(use_uniform.sum())]
-        if not use_uniform.any():
-            return self.policy.sample(problem, states, targets, rng=rng, context=context)
-        if use_uniform.all():
-            return self.uniform.sample(problem, states, targets, rng=rng, context=context)
-        p = self.policy.sample(problem, states[~use_uniform], targets[~use_uniform], rng=rng,
-                               context=_subset(context, ~use_uniform))
-        u = self.uniform.sample(problem, states[use_uniform], targets[use_uniform], rng=rng,
-                                context=_subset(context, use_uniform))
-        out = np.empty((K,) + p.shape[1:])
-        out[~use_uniform] = p
-        out[use_uniform] = u
-        return out
+        return split_rows(self.policy, self.uniform, use_uniform, problem, states, targets, rng, context)
 
     def feedback(self, kept: np.ndarray) -> None:
         """The outcome of the rows of the last :meth:`sample`: ``kept[K]`` True where the edge
