@@ -171,8 +171,9 @@ class AdaptiveSampler:
         return split_rows(self.policy, self.uniform, use_uniform, problem, states, targets, rng, context)
 
     def feedback(self, kept: np.ndarray) -> None:
-        """The outcome of the rows of the last :meth:`sample`: ``kept[K]`` True where the edge
-        (or its kept prefix) entered the tree or reached the goal."""
+        """The outcome of the rows of the last :meth:`sample`: ``kept`` True where the edge (or
+        its kept prefix) entered the tree or reached the goal, for the first ``len(kept)`` rows
+        (the rest were never looked at and are not counted)."""
         if self._pending is None:
             return
         use_uniform, keys = self._pending

@@ -167,9 +167,10 @@ class ActionSampler(Protocol):
         May instead return ``(actions[K, T, m], lengths[K])`` to give each row its own edge
         length (the first ``lengths[k]`` steps of row ``k`` are used).
 
-        A sampler may also define ``feedback(kept[K])``, called after each batch with True
-        where the row's edge entered the tree (or reached the goal), and ``reset()``, called
-        at the start of each search (an adaptive sampler learns from these).
+        A sampler may also define ``feedback(kept)``, called after each batch with True where
+        the row's edge entered the tree (or reached the goal), for the batch's first
+        ``len(kept)`` rows (all K, unless a goal ended the search within the batch), and
+        ``reset()``, called at the start of each search (an adaptive sampler learns from these).
         """
 
 
@@ -362,6 +363,7 @@ class RRTBackbone:
             iterations += K
             done = False
             kept = np.zeros(K, dtype=bool)
+            looked_at = K  # rows whose outcome is known (fewer when a goal ends the batch)
             for k in range(K):
                 fb, fg = int(first_bad[k]), int(first_goal[k])
                 goal = fg < fb
@@ -383,10 +385,10 @@ class RRTBackbone:
                         found_at = deadline.elapsed()
                     best_cost, best_actions = float(tree.cost[i]), tree.path_actions(i)
                     if self.stop_on_goal():
-                        done = True
+                        done, looked_at = True, k + 1
                         break
             if feedback is not None:
-                feedback(kept)
+                feedback(kept[:looked_at])
             if done:
                 break
 
