@@ -19,6 +19,8 @@ import time
 import numpy as np
 import torch
 
+from ditree_envs.robots import robot_names
+
 BATCHES = (1, 8, 64)
 
 
@@ -66,7 +68,7 @@ def measure(policy, batch: int, repeats: int) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--robot", default="car", choices=["car", "ant"])
+    p.add_argument("--robot", default="car", choices=robot_names())
     p.add_argument("--checkpoint", action="append", default=None,
                    help="checkpoint(s) to time (repeatable; default: the robot's shipped one)")
     p.add_argument("--repeats", type=int, default=200)

@@ -41,6 +41,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from ditree_envs.robots import robot_names
+
 PHASES = ("local_map", "features", "network", "propagation", "collision", "nearest_neighbour", "other")
 
 
@@ -255,7 +257,7 @@ def _variant(text: str, parse) -> tuple[str, tuple[str, dict]]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--robot", default="car", choices=["car", "ant"])
+    p.add_argument("--robot", default="car", choices=robot_names())
     p.add_argument("--planner", default="ditree")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="a tunable of --planner (repeatable)")

@@ -26,6 +26,7 @@ import sys
 import time
 
 from ditree_envs.maze import MapError
+from ditree_envs.robots import robot_names
 from ditree_envs.scenarios import (
     TEST_ORDER,
     VALIDATION_ORDER,
@@ -95,7 +96,7 @@ def reporting_only(chosen: list[Scenario], robot: str) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("planner")
-    ap.add_argument("--robot", choices=["car", "ant"], default="car")
+    ap.add_argument("--robot", choices=robot_names(), default="car")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a planner tunable (repeatable)")
     ap.add_argument("--scenarios", nargs="+", default=VALIDATION_ORDER)
