@@ -126,7 +126,7 @@ class AdaptiveSampler:
     arm's rate over the whole tree by ``prior`` pseudo-counts, so a new region starts from what
     the arm has done elsewhere. The policy is preferred by ``policy_bonus``: a uniform row is
     only chosen where uniform edges are kept clearly more often, because uniform edges make
-    longer, wigglier paths (docs/planners.md). In corridors, where uniform edges hit walls, the
+    longer, wigglier paths (docs/speed.md). In corridors, where uniform edges hit walls, the
     policy keeps nearly every row; where the policy keeps proposing a blocked edge (open floors
     with boxes, unlike its training corridors), uniform expansions take over locally.
 
