@@ -113,7 +113,9 @@ def collect(teacher: str | Path, robot: str, scenarios, budget_s: float, seed: i
     from benchmarks.trials import make_problem
     from planners.ditree import DiTree
 
-    planner = DiTree(checkpoint=str(teacher))
+    # the teacher proposes every row (no uniform rows: their states are not the policy's) with
+    # the batch it was measured with when the student was first distilled
+    planner = DiTree(checkpoint=str(teacher), proposal="policy", batch_size=8)
     recorder = None
     t0 = time.perf_counter()
     solved = 0
@@ -121,7 +123,7 @@ def collect(teacher: str | Path, robot: str, scenarios, budget_s: float, seed: i
         problem = make_problem(robot, sc, seed=seed + k)
         planner.prepare(problem)
         if recorder is None:
-            policy = planner._backbones[robot].sampler.policy
+            policy = planner.policy(robot)
             recorder = policy._velocity = _Recorder(policy._velocity)
         solved += bool(planner.plan(problem, budget_s, seed + k).success)
         if (k + 1) % 20 == 0 or k + 1 == len(scenarios):

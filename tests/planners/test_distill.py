@@ -125,3 +125,20 @@ def test_the_shipped_student_is_the_default_while_it_is_the_student_of_the_shipp
     assert policy.cfg.architecture == "unet"
     with pytest.raises(ValueError, match="'fastest' is not a file \\(or one of flow, student\\)"):
         make_planner("ditree", checkpoint="fastest")
+
+
+def test_collection_records_the_teachers_network_calls(tmp_path):
+    from ditree_envs.scenarios import read_scenario_file
+    from planners.learning.distill import collect
+
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "open.csv").write_text(
+        "\n".join(["1,1,1,1,1,1,1,1,1,1"] + ["1,0,0,0,0,0,0,0,0,1"] * 3 + ["1,1,1,1,1,1,1,1,1,1"]) + "\n")
+    f = tmp_path / "s.csv"
+    f.write_text("scenario_name,maze_name,start_row,start_col,start_deg,goal_row,goal_col\n"
+                 "Open,open,2,1,0,2,8\n")
+    data = collect(default_checkpoint("car", "flow"), "car", read_scenario_file(f), 2.0, 100_000,
+                   log=lambda *_: None)
+    assert len(data) > 0 and data.x.shape[1:] == (64, 2) and data.maps.shape[1:] == (20, 20)
+    assert data.maps.dtype == np.uint8 and set(np.unique(data.maps)) <= {0, 1}
+    assert np.isfinite(data.x1).all() and not np.allclose(data.x1, data.x)  # the teacher moved them
