@@ -29,7 +29,6 @@ split (docs/planners.md records the comparison), never on the test scenarios.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
 import tempfile
 import time
@@ -39,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from .graph import file_sha256
 
 #: Seeds of the training range (docs/procedural.md): expert data and distillation maps.
 TRAINING_SEEDS = (100_000, 2**32)
@@ -210,10 +210,6 @@ def fit(data: Rollouts, cfg, minutes: float, head_steps: int, head_weight: float
     return model.eval(), record
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -272,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(data)} rows in {t_collect:.0f} s; fitting for {a.minutes:g} min")
     cfg = student_config(teacher.model_config)
     model, record = fit(data, cfg, a.minutes, a.head_steps, a.head_weight)
-    record.update(teacher=teacher_path.name, teacher_sha256=_sha256(teacher_path),
+    record.update(teacher=teacher_path.name, teacher_sha256=file_sha256(teacher_path),
                   collect_s=round(t_collect, 1), maps=a.maps, train_maze=a.train_maze, seed=a.seed,
                   budget_s=a.budget)
     ckpt = Checkpoint(robot=a.robot, model_config=cfg, normalization=teacher.normalization,

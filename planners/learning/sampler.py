@@ -30,7 +30,6 @@ def shipped_robots() -> list[str]:
     return [r for r in robot_names() if get_robot(r).checkpoint]
 
 
-SHIPPED_KINDS = SHIPPED_POLICIES  # the named shipped policies a ``checkpoint`` may take
 
 
 def _shipped(robot: str, file: str | None, what: str) -> Path:
@@ -53,9 +52,9 @@ def default_checkpoint(robot: str = "car", kind: str = "flow") -> Path:
     Raises:
         CheckpointError: no such checkpoint ships for this robot, or its file is missing.
     """
-    if kind not in ("auto", *SHIPPED_KINDS):
+    if kind not in ("auto", *SHIPPED_POLICIES):
         raise ValueError(f"unknown shipped checkpoint kind {kind!r}; choose from auto, "
-                         f"{', '.join(SHIPPED_KINDS)}")
+                         f"{', '.join(SHIPPED_POLICIES)}")
     spec = find_robot(robot)
     if spec is None or not spec.checkpoint:
         raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {shipped_robots()})")
@@ -96,7 +95,7 @@ def resolve_checkpoint(robot: str, checkpoint: str | Path | None, **policy_kw: A
     (:func:`load_shipped`), "flow" / "student" that shipped file, else a path."""
     if not checkpoint:
         return load_shipped(robot, **policy_kw)
-    if str(checkpoint) in SHIPPED_KINDS:
+    if str(checkpoint) in SHIPPED_POLICIES:
         path = default_checkpoint(robot, str(checkpoint))
         return FlowPolicy.from_checkpoint(path, robot=robot, **policy_kw)
     return FlowPolicy.from_checkpoint(checkpoint, robot=robot, **policy_kw)
