@@ -139,7 +139,6 @@ class DiTree:
             sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                   goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                   edge_steps=c.edge_steps, euler_steps=c.euler_steps)
-            self._backend = sampler.policy.backend
             self._policies[robot] = sampler.policy
             if c.proposal == "adaptive":
                 uniform = UniformSampler(c.edge_steps, hold=c.adaptive_hold, ramp=c.adaptive_ramp)
@@ -164,5 +163,5 @@ class DiTree:
         if isinstance(backbone.sampler, AdaptiveSampler):
             result.extra["policy_rows"], result.extra["uniform_rows"] = map(int, backbone.sampler.arm_counts)
         result.extra["policy_load_s"] = self._load_s[problem.robot.name]
-        result.extra["policy_backend"] = self._backend
+        result.extra["policy_backend"] = self._policies[problem.robot.name].backend
         return result
