@@ -56,7 +56,7 @@ class UniformSampler:
         if self.ramp > 0:
             prev = np.zeros((K, problem.action_dim))
             if context is not None and getattr(context, "tree", None) is not None:
-                prev = context.tree.last_action[np.asarray(context.nodes, dtype=np.intp)]
+                prev = context.tree.incoming_actions(context.nodes)
             before = np.repeat(np.concatenate([prev[:, None], u[:, :-1]], axis=1), self.hold,
                                axis=1)[:, :self.horizon]
             w = np.minimum(1.0, (np.arange(self.horizon) % self.hold + 1) / self.ramp)[None, :, None]
@@ -148,9 +148,8 @@ class AdaptiveSampler:
 
     def reset(self) -> None:
         """Forget every count (the tree calls it at the start of each search)."""
-        self._kept: dict[tuple, np.ndarray] = {}
-        self._tried: dict[tuple, np.ndarray] = {}
-        self._global = np.ones((2, 2))  # [arm, (kept, tried)]: a Beta(1, 1) start per arm
+        self._regions: dict[tuple, np.ndarray] = {}  # region -> [arm, (kept, tried)]
+        self._global = np.ones((2, 2))  # the same over the whole tree, from a Beta(1, 1) per arm
         self._pending: tuple[np.ndarray, list] | None = None
         self.arm_counts = np.zeros(2, dtype=np.int64)
 
@@ -160,8 +159,9 @@ class AdaptiveSampler:
         cells = np.floor(problem.robot.position(states) / self.region_m).astype(np.int64)
         keys = [tuple(c) for c in cells]
         g = self._global[:, 0] / self._global[:, 1]
-        kept = np.array([self._kept.get(k, (0.0, 0.0)) for k in keys], dtype=np.float64).reshape(K, 2)
-        tried = np.array([self._tried.get(k, (0.0, 0.0)) for k in keys], dtype=np.float64).reshape(K, 2)
+        empty = np.zeros((2, 2))
+        counts = np.array([self._regions.get(k, empty) for k in keys]).reshape(K, 2, 2)
+        kept, tried = counts[..., 0], counts[..., 1]
         a = 1.0 + kept + self.prior * g[None, :]
         b = 1.0 + (tried - kept) + self.prior * (1.0 - g[None, :])
         draw = rng.beta(a, b)
@@ -179,8 +179,5 @@ class AdaptiveSampler:
         use_uniform, keys = self._pending
         self._pending = None
         for arm, key, ok in zip(use_uniform.astype(int), keys, np.asarray(kept, dtype=bool)):
-            k = self._kept.setdefault(key, np.zeros(2))
-            t = self._tried.setdefault(key, np.zeros(2))
-            k[arm] += ok
-            t[arm] += 1
+            self._regions.setdefault(key, np.zeros((2, 2)))[arm] += (ok, 1)
             self._global[arm] += (ok, 1)

@@ -146,7 +146,7 @@ def test_the_adaptive_proposal_forgets_at_reset(problem):
     sampler = AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=2.0, prior=2.0, policy_bonus=0.1)
     _run_bandit(problem, sampler, 100, lambda arm, x: arm == 1.0)
     sampler.reset()
-    assert sampler.arm_counts.sum() == 0 and not sampler._tried
+    assert sampler.arm_counts.sum() == 0 and not sampler._regions
     with pytest.raises(ValueError, match="region_m"):
         AdaptiveSampler(_Recorder(0.0), _Recorder(1.0), region_m=0.0)
 
