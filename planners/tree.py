@@ -114,6 +114,13 @@ class Tree:
                 new[len(old):] = 0
             setattr(self, name, new)
 
+    def incoming_actions(self, nodes) -> np.ndarray:
+        """The last action of each node's incoming edge, ``[len(nodes), m]`` (zeros at the root)."""
+        nodes = np.asarray(nodes, dtype=np.intp).reshape(-1)
+        if len(nodes) and (nodes.min() < 0 or nodes.max() >= self.count):
+            raise ValueError(f"node ids {nodes.min()}..{nodes.max()} outside this tree of {self.count} nodes")
+        return self.last_action[nodes].copy()
+
     def path_nodes(self, i: int) -> list[int]:
         """Node ids from the root to ``i``."""
         out = []

@@ -190,7 +190,9 @@ class FlowSampler:
         if self.goal_bias > 0:
             targets[rng.random(K) < self.goal_bias] = problem.goal
         if prev_actions is None and context is not None:
-            prev_actions = _last_edge_actions(context, K, problem.action_dim)
+            prev_actions = context.tree.incoming_actions(context.nodes)
+            if len(prev_actions) != K:
+                raise ValueError(f"the context names {len(prev_actions)} nodes for {K} rows")
         if self.execute_steps >= self.edge_steps:
             return self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
                                               rng=rng)[:, :self.edge_steps]
@@ -205,13 +207,3 @@ class FlowSampler:
                 prev = a[:, -1]
         return out
 
-
-def _last_edge_actions(context: Any, K: int, m: int) -> np.ndarray:
-    """The last action of each expanded node's incoming edge (zeros at the root), from the
-    tree's ``last_action`` column (one gather, no per-row Python)."""
-    nodes = np.asarray(context.nodes, dtype=np.intp).reshape(-1)
-    tree = context.tree
-    if len(nodes) != K or (len(nodes) and nodes.max() >= tree.count):
-        raise ValueError(f"context names {len(nodes)} nodes (max id {nodes.max() if len(nodes) else -1}) "
-                         f"for {K} rows of a tree of {tree.count} nodes")
-    return tree.last_action[nodes, :m].astype(np.float64, copy=True)
