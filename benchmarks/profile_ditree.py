@@ -88,10 +88,12 @@ def _rows(i):
     return count
 
 
-def instrument(profile: Switch) -> list[tuple[object, str, object]]:
-    """Wrap the leaf operations; returns what to restore with :func:`restore`."""
+def instrument(profile: Switch, robot: str) -> list[tuple[object, str, object]]:
+    """Wrap the leaf operations (for ``robot``'s model class); returns what to restore with
+    :func:`restore`."""
     from ditree_envs.problem import PlanningProblem
-    from planners.learning import normalization, policy, sampler
+    from ditree_envs.robots import get_robot
+    from planners.learning import policy
     from planners.learning.features import RobotFeatures
     from planners.nn import NearestNeighbors
 
@@ -107,22 +109,11 @@ def instrument(profile: Switch) -> list[tuple[object, str, object]]:
     patch(PlanningProblem, "goal_reached", "collision", _rows(1))
     for name in ("nearest", "add", "remove"):
         patch(NearestNeighbors, name, "nearest_neighbour")
+    robot_cls = type(get_robot(robot).model)
+    patch(robot_cls, "local_map", "local_map", _rows(2))  # (self, maze, states)
+    patch(robot_cls, "relative_goal", "features")
     patch(RobotFeatures, "robot_obs", "features")
     patch(policy, "condition_features", "features")
-    patch(sampler, "robot_features", "features")
-    # the map crop and the relative goal inside RobotFeatures.view
-    original_view = RobotFeatures.view
-
-    def view(self, robot, maze, states, targets):
-        kw = {"yaw_frame": True} if self.yaw_frame else {}
-        s = np.asarray(states, dtype=np.float64).reshape(-1, self.state_dim)
-        lm = profile.wrap("local_map", lambda: robot.local_map(maze, s, **kw))()
-        rg = profile.wrap("features", lambda: robot.relative_goal(s, targets, **kw))()
-        profile.active.rows["local_map"] += len(s)
-        return lm, rg
-
-    saved.append((RobotFeatures, "view", original_view))
-    RobotFeatures.view = view
     # the network: the policy's velocity function, whichever backend
     original_setup = policy.FlowPolicy._setup
 
@@ -132,7 +123,6 @@ def instrument(profile: Switch) -> list[tuple[object, str, object]]:
 
     saved.append((policy.FlowPolicy, "_setup", original_setup))
     policy.FlowPolicy._setup = setup
-    del normalization
     return saved
 
 
@@ -153,7 +143,7 @@ def profile_variants(robot: str, variants: dict[str, tuple[str, dict]], scenario
 
     out = {label: (Profile(), []) for label in variants}
     switch = Switch(Profile())
-    saved = instrument(switch)
+    saved = instrument(switch, robot)
     try:
         planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
         for sc in scenarios:
