@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from ditree_envs.perturbation import Magnitudes
 from ditree_envs.problem import PlanningProblem
 
 from .track_car import Execution, path_deviation
@@ -22,11 +24,13 @@ CONTROLLERS = ("open-loop", "replan")
 
 
 @dataclass(frozen=True)
-class AntPerturbation:
+class AntPerturbation(Magnitudes):
     """Relative magnitudes (0.2 = +-20 %) of the ant's perturbations."""
 
     friction: float = 0.2
     mass: float = 0.2
+
+    ROBOT: ClassVar[str] = "ant"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -34,27 +38,8 @@ class AntPerturbation:
             if not (isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v < 1):
                 raise ValueError(f"ant perturbation {f.name} must be in [0, 1), got {v!r}")
 
-    @classmethod
-    def keys(cls) -> list[str]:
-        return [f.name for f in dataclasses.fields(cls)]
-
-    @classmethod
-    def from_options(cls, options: dict[str, float]) -> AntPerturbation:
-        unknown = [k for k in options if k not in cls.keys()]
-        if unknown:
-            raise ValueError(f"unknown ant perturbation key(s) {', '.join(unknown)}; known: "
-                             f"{', '.join(cls.keys())}")
-        return cls(**{k: float(v) for k, v in options.items()})
-
-    def scaled(self, level: float) -> AntPerturbation:
-        if not (np.isfinite(level) and level >= 0):
-            raise ValueError(f"perturbation level must be >= 0, got {level}")
-        return AntPerturbation(**{k: getattr(self, k) * level for k in self.keys()})
-
     def factors(self, seed: int) -> dict[str, float]:
-        rng = np.random.default_rng([int(seed), 16])
-        return {k: (float(rng.uniform(1 - getattr(self, k), 1 + getattr(self, k)))
-                    if getattr(self, k) > 0 else 1.0) for k in self.keys()}
+        return self.draw_factors(np.random.default_rng([int(seed), 16]), self.keys())
 
 
 class AntWorld:

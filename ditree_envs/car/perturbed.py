@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from ..perturbation import Magnitudes
 from . import dynamics
 
 #: Relative perturbations: key -> the constants it scales, and whether it divides them.
@@ -40,7 +42,7 @@ RELATIVE = {
 
 
 @dataclass(frozen=True)
-class CarPerturbation:
+class CarPerturbation(Magnitudes):
     """Magnitudes of the perturbations (the defaults are the issue's default level).
 
     Attributes:
@@ -60,6 +62,8 @@ class CarPerturbation:
     noise_psi_rad: float = 0.002
     noise_v_mps: float = 0.005
 
+    ROBOT: ClassVar[str] = "car"
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -70,37 +74,14 @@ class CarPerturbation:
                 raise ValueError(f"perturbation {k} must be < 1 (a factor 1 - {k} must stay "
                                  f"positive), got {getattr(self, k)}")
 
-    @classmethod
-    def keys(cls) -> list[str]:
-        return [f.name for f in dataclasses.fields(cls)]
-
-    @classmethod
-    def from_options(cls, options: dict[str, float]) -> CarPerturbation:
-        """The default perturbation with ``options`` changed; an unknown key raises a ValueError
-        naming it and the known ones."""
-        unknown = [k for k in options if k not in cls.keys()]
-        if unknown:
-            raise ValueError(f"unknown car perturbation key(s) {', '.join(unknown)}; known: "
-                             f"{', '.join(cls.keys())}")
-        return cls(**{k: float(v) for k, v in options.items()})
-
-    def scaled(self, level: float) -> CarPerturbation:
-        """Every magnitude times ``level`` (0: the nominal car)."""
-        if not (np.isfinite(level) and level >= 0):
-            raise ValueError(f"perturbation level must be >= 0, got {level}")
-        return CarPerturbation(**{k: getattr(self, k) * level for k in self.keys()})
-
     def sample(self, seed: int) -> PerturbedCar:
         """The perturbed car of ``seed``: its constants drawn, its noise stream seeded."""
         rng = np.random.default_rng([int(seed), 16])
         params = dynamics.nominal_params()
-        factors = {}
+        factors = self.draw_factors(rng, RELATIVE)
         for key, (names, divide) in RELATIVE.items():
-            a = getattr(self, key)
-            f = float(rng.uniform(1.0 - a, 1.0 + a)) if a > 0 else 1.0
-            factors[key] = f
             for n in names:
-                params[n] = params[n] / f if divide else params[n] * f
+                params[n] = params[n] / factors[key] if divide else params[n] * factors[key]
         delay = int(round(self.delay_s / dynamics.DT))
         noise = np.array([self.noise_xy_m, self.noise_xy_m, self.noise_psi_rad, self.noise_v_mps, 0, 0])
         nominal = all(f == 1.0 for f in factors.values())
