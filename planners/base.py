@@ -86,6 +86,12 @@ class PlanResult:
         extra: anything else worth keeping (goal hits, restarts, ...).
         path_length_m: planar length of the robot's path along ``states`` (nan on failure).
         path_duration_s: ``len(actions)`` steps times the env's dt (nan on failure).
+        cost_history: an anytime planner's improvements, ``[[t_s, cost], ...]`` in the order
+            found: ``t_s`` seconds after the call (the first entry is the first solution, at
+            ``time_to_solution_s``), ``cost`` the planner's objective for the best path so far,
+            in the unit ``cost_metric`` names; empty for planners that stop at a first solution.
+        cost_metric: what ``cost_history`` measures: ``"duration_s"`` (path duration) or
+            ``"length_m"`` (planar path length); empty when there is no history.
     """
 
     success: bool
@@ -101,6 +107,8 @@ class PlanResult:
     extra: dict[str, Any] = field(default_factory=dict)
     path_length_m: float = float("nan")
     path_duration_s: float = float("nan")
+    cost_history: list[list[float]] = field(default_factory=list)
+    cost_metric: str = ""
 
     @classmethod
     def failure(cls, problem: PlanningProblem, **kw) -> PlanResult:
@@ -131,6 +139,10 @@ class Planner(Protocol):
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         """Plan for at most ``budget_s`` seconds of wall time, reproducibly for a given seed."""
+
+
+#: The objectives an anytime planner's ``cost_history`` may measure (:attr:`PlanResult.cost_metric`).
+COST_METRICS = ("duration_s", "length_m")
 
 
 def prepare_planner(planner: Any, problem: PlanningProblem) -> float:
