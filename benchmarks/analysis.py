@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .cost_history import decode_history
 from .store import BOOL_COLUMNS, COLUMNS, INT_COLUMNS, TEXT_COLUMNS, read_results
 
 if TYPE_CHECKING:
@@ -18,6 +19,8 @@ if TYPE_CHECKING:
 
 #: Text columns that hold a JSON object; they come back parsed into dicts.
 JSON_COLUMNS = ("params", "extra")
+#: Text columns that hold a JSON list; they come back parsed into lists (``[]`` when empty).
+LIST_COLUMNS = ("cost_history",)
 
 
 def _parse_json(text: Any) -> dict:
@@ -36,7 +39,8 @@ def load_results(path: str | Path) -> pd.DataFrame:
 
     ``success`` and ``valid`` are pandas' nullable ``boolean`` (``valid`` is missing for a trial
     that claimed no solution), the integer columns nullable ``Int64``, the times and other
-    numbers ``float64`` (NaN where missing), ``params`` and ``extra`` dicts, the other text
+    numbers ``float64`` (NaN where missing), ``params`` and ``extra`` dicts, ``cost_history`` a
+    list of ``[t_s, cost]`` pairs (``[]`` when the trial has none), the other text
     columns strings ('' where missing). The columns come in :data:`benchmarks.store.COLUMNS`'
     order, each one present even when an older file lacks it, then any column this version does
     not know, as text.
@@ -50,6 +54,9 @@ def load_results(path: str | Path) -> pd.DataFrame:
     for col in frame.columns:
         if col in JSON_COLUMNS:
             frame[col] = frame[col].map(_parse_json).astype(object)
+        elif col in LIST_COLUMNS:
+            frame[col] = pd.Series([decode_history(v) for v in frame[col]], index=frame.index,
+                                   dtype=object)
         elif col in BOOL_COLUMNS:
             frame[col] = frame[col].astype("boolean")
         elif col in INT_COLUMNS:

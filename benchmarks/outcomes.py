@@ -10,6 +10,7 @@ from typing import Any
 
 from ditree_envs.problem import PlanningProblem
 
+from .cost_history import check_history, encode_history
 from .store import artefact_stem, now_iso
 from .trials import TrialSpec, make_problem
 
@@ -125,6 +126,11 @@ def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[s
                     row["error"] = f"solution found at {tts:.3f} s, after the {spec.budget_s:g} s budget"
         else:
             row["status"] = "failed"
+        history, metric, note = check_history(res.get("cost_history", []), res.get("cost_metric", ""),
+                                              spec.budget_s + spec.grace_s, bool(res["success"]))
+        row["cost_history"], row["cost_metric"] = encode_history(history), metric
+        if note:
+            row["validation"] = f"{row['validation']}; {note}" if row.get("validation") else note
         if spec.plot:
             path = validation.states if validation is not None else None
             _plot_into(files, stem, spec, path, res.get("tree"), row)

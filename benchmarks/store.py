@@ -51,13 +51,13 @@ COLUMNS = [
     "min_clearance_m", "smoothness", "iterations", "tree_size", "implementation", "time_limit_s",
     "plan_wall_s", "trial_wall_s", "setup_s", "prepare_s", "cold_setup_s", "policy_load_s",
     "time_sampling_s", "time_propagation_s", "time_collision_s", "time_nearest_neighbour_s",
-    "path_steps", "goal_distance_m", "peak_rss_mb", "params", "error", "validation", "extra", "host",
-    "finished_at",
+    "path_steps", "goal_distance_m", "peak_rss_mb", "cost_metric", "cost_history", "params", "error",
+    "validation", "extra", "host", "finished_at",
 ]
 BOOL_COLUMNS = {"success", "valid"}
 INT_COLUMNS = {"trial", "seed", "iterations", "tree_size", "path_steps"}
 TEXT_COLUMNS = {"robot", "planner", "scenario", "status", "implementation", "params", "error",
-                "validation", "extra", "host", "finished_at"}
+                "validation", "extra", "host", "finished_at", "cost_metric", "cost_history"}
 #: What ``status`` can say about a trial.
 STATUSES = ("solved", "failed", "timeout", "late", "invalid", "crash")
 

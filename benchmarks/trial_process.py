@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .cost_history import history_payload
 from .trials import TrialSpec, load_plugins, make_problem
 
 
@@ -69,6 +70,8 @@ def _result_payload(result: Any, keep_tree: bool) -> dict:
         "implementation": str(getattr(result, "implementation", "") or ""),
         "tree": np.asarray(tree, dtype=np.float32) if keep_tree and tree is not None else None,
         "extra": _jsonable(getattr(result, "extra", None) or {}),
+        "cost_history": history_payload(getattr(result, "cost_history", None)),
+        "cost_metric": str(getattr(result, "cost_metric", "") or ""),
     }
 
 
