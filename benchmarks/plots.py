@@ -1,4 +1,4 @@
-"""Figures: one trial's tree and path on its map, and the success-rate-vs-time curve.
+"""Figures: one trial's tree and path on its map, the success-rate-vs-time curve and best cost vs time.
 
 Uses matplotlib's object API with the Agg canvas (no pyplot, no global backend switch), so that
 plotting works in worker processes and headless machines alike.
@@ -134,4 +134,51 @@ def success_curve_figure(curves: Sequence[tuple[str, np.ndarray, int]], time_lim
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    return fig
+
+
+def cost_curve_png(curves: Sequence[Any], time_limit_s: float, ylabel: str, title: str) -> bytes:
+    """:func:`cost_curve_figure` as PNG bytes."""
+    return _png(cost_curve_figure(curves, time_limit_s, ylabel, title))
+
+
+def cost_curve_figure(curves: Sequence[Any], time_limit_s: float, ylabel: str, title: str):
+    """Best cost against planning time per planner (Planner Arena's best-cost plot), over a panel
+    with the share of trials that have a solution.
+
+    Args:
+        curves: :class:`benchmarks.cost_report.Curve`-like objects: ``planner``, the time grid
+            ``t``, ``median``, ``q25`` and ``q75`` of the best cost (nan before any solution),
+            ``solved`` (trials with a solution at each time) and ``n`` (the planner's trials).
+        time_limit_s: right end of the (log) time axis.
+    """
+    fig = _figure(7.4, 5.2)
+    grid = fig.add_gridspec(2, 1, height_ratios=[3.2, 1.0], hspace=0.08)
+    ax = fig.add_subplot(grid[0])
+    share = fig.add_subplot(grid[1], sharex=ax)
+    for i, c in enumerate(curves):
+        colour = PALETTE[i % len(PALETTE)]
+        style = LINESTYLES[i % len(LINESTYLES)]
+        t = np.asarray(c.t, dtype=float)
+        ok = np.asarray(c.solved) > 0
+        k = int(np.max(c.solved)) if len(c.solved) else 0
+        band = np.asarray(c.solved) > 1  # a range needs two trials
+        ax.fill_between(t, c.q25, c.q75, where=band, step="post", color=colour, alpha=0.15, linewidth=0)
+        ax.step(t, np.where(ok, c.median, np.nan), where="post", color=colour,
+                linewidth=max(2.6 - 0.4 * i, 1.0), linestyle=style, label=f"{c.planner} ({k}/{c.n})")
+        share.step(t, 100.0 * np.asarray(c.solved) / max(c.n, 1), where="post", color=colour,
+                   linewidth=max(2.2 - 0.3 * i, 1.0), linestyle=style)
+    ax.set_xscale("log")
+    ax.set_xlim(float(curves[0].t[0]) if curves else time_limit_s / 1000.0, time_limit_s)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.tick_params(labelbottom=False)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+              title="median, 25–75 %", title_fontsize=8)
+    share.set_ylim(-3, 103)
+    share.set_ylabel("solved [%]", fontsize=8)
+    share.set_xlabel("planning time [s]")
+    share.grid(True, which="both", alpha=0.3)
+    share.tick_params(labelsize=8)
     return fig

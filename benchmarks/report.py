@@ -12,7 +12,9 @@ Reads ``DIR/results.csv`` (as a DataFrame, :func:`benchmarks.load_results`) and 
   clocks: planning after set-up (``time_to_solution_s``) and a cold start in a fresh process
   (``cold_time_to_solution_s``, where the results folder has it);
 * path length, duration, clearance and control smoothness of the validated paths, and path length
-  relative to a reference planner (RRT) on the scenarios both solved.
+  relative to a reference planner (RRT) on the scenarios both solved;
+* for anytime planners (trials with a ``cost_history``), the best cost against time and a
+  per-scenario table of first and best costs (:mod:`benchmarks.cost_report`).
 
 The paper's published averages are set beside the table only for a run of its protocol (the 15
 test scenarios at a 120 s budget), and the HTML page shows the per-trial plots (``--plots``) as
@@ -451,6 +453,10 @@ def _robot_sections(robot: str, trials: pd.DataFrame, reference: str, figures: d
                                  "set-up) over all trials of each planner; log time axis from just "
                                  "before the first solution to the budget; failures never reach the "
                                  "curve.", terminal=False))
+
+    # cost over time, for planners whose trials record a cost_history (anytime planners)
+    from .cost_report import cost_sections
+    sections += cost_sections(title, robot, trials, planners, scenarios, figures)
 
     # path quality
     body = []
