@@ -5,7 +5,9 @@ plots next to any other OMPL benchmark. A log holds one experiment (one planning
 any number of planners, so each scenario becomes one log file: ``FILE`` itself when the results
 hold a single scenario, else ``<FILE stem>.<scenario>.log`` beside it. Written from the format's
 published grammar (preamble, then per planner its settings, run property names and one line of
-``value; `` per run, then ``.``).
+``value; `` per run, then, for a planner whose trials record a ``cost_history``, its progress
+properties ``time REAL`` and ``best cost REAL`` with one line of ``t,cost,;`` samples per run,
+then ``.``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .cost_history import best_at, decode_history
 from .store import read_results, read_sidecar
 
 #: OMPL's PlannerStatus names, in its enum order (stored in the database's ``enums`` table).
@@ -80,6 +83,44 @@ RUN_PROPERTIES: list[tuple[str, str, Callable[[dict], str]]] = [
 ]
 
 
+#: The progress properties of a planner with a cost history, in the order of each sample.
+PROGRESS_PROPERTIES = [("time", "REAL"), ("best cost", "REAL")]
+#: Progress samples per run on a regular grid (like OMPL's own periodic sampling), besides the
+#: instants of the improvements themselves.
+PROGRESS_SAMPLES = 100
+
+
+def _progress_end(r: dict) -> float:
+    """Where a run's progress samples stop: the end of its planning, at most its budget."""
+    limit, wall = _num(r.get("time_limit_s")), _num(r.get("plan_wall_s"))
+    ends = [x for x in (limit, wall) if math.isfinite(x)]
+    return min(ends) if ends else math.nan
+
+
+def progress_samples(history: list[list[float]], end_s: float, limit_s: float) -> list[tuple[float, float]]:
+    """``(time, best cost)`` samples of a history: every improvement, and the best cost as a step
+    function on a regular grid of ``limit_s / PROGRESS_SAMPLES`` from the first solution to
+    ``end_s``, so that a plot that pools runs (Planner Arena smooths over all samples) sees the
+    plateaus too. No sample before the first solution; times unique and increasing."""
+    if not history:
+        return []
+    first = history[0][0]
+    end = max(end_s, history[-1][0]) if math.isfinite(end_s) else history[-1][0]
+    step = (limit_s if math.isfinite(limit_s) and limit_s > 0 else end) / PROGRESS_SAMPLES
+    times = {t for t, _ in history}
+    if step > 0:
+        k0 = math.floor(first / step) + 1
+        times |= {float(format(k * step, ".9g"))  # as written: no two samples at one time
+                  for k in range(k0, int(math.floor(end / step + 1e-9)) + 1)}
+    return [(t, best_at(history, t)) for t in sorted(times)]
+
+
+def _progress_line(r: dict) -> str:
+    samples = progress_samples(decode_history(r.get("cost_history")), _progress_end(r),
+                               _num(r.get("time_limit_s")))
+    return "".join(f"{format(t, '.9g')},{format(c, '.9g')},;" for t, c in samples)
+
+
 def _token(text: str) -> str:
     """One whitespace-free token (the parser reads names as the line's last token)."""
     return re.sub(r"\s+", "_", str(text).strip()) or "unnamed"
@@ -102,6 +143,9 @@ def _settings(rows: list[dict]) -> list[str]:
     impl = next((r.get("implementation") for r in rows if r.get("implementation")), "")
     if impl:
         out.append(f"implementation = {_one_line(impl)}")
+    metrics = sorted({r.get("cost_metric") for r in rows if r.get("cost_metric")})
+    if metrics:  # what the progress property "best cost" measures
+        out.append(f"cost metric = {'/'.join(metrics)}")
     return out
 
 
@@ -143,6 +187,10 @@ def write_experiment(path: Path, robot: str, scenario: str, rows: list[dict], ma
                   *[f"{name} {kind}" for name, kind, _ in RUN_PROPERTIES],
                   f"{len(runs)} runs"]
         lines += ["".join(f"{value(r)}; " for _, _, value in RUN_PROPERTIES) for r in runs]
+        if any(r.get("cost_history") for r in runs):  # OMPL writes the block only for such planners
+            lines += [f"{len(PROGRESS_PROPERTIES)} progress properties for each run",
+                      *[f"{name} {kind}" for name, kind in PROGRESS_PROPERTIES],
+                      f"{len(runs)} runs", *[_progress_line(r) for r in runs]]
         lines.append(".")
     path.write_text("\n".join(lines) + "\n")
 
