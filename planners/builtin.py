@@ -23,6 +23,7 @@ BUILTIN = {
     "rrt-uniform": (".rrt_uniform", "UniformRRT"),
     "dp": (".dp", "DP"),
     "ditree": (".ditree", "DiTree"),
+    "ditree-sst": (".ditree_sst", "DiTreeSST"),
 }
 
 for _name, (_mod, _cls) in BUILTIN.items():

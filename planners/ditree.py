@@ -111,9 +111,10 @@ class DiTree:
     """RRT backbone + :class:`planners.learning.sampler.FlowSampler`."""
 
     name = "ditree"
+    config_class: ClassVar[type] = DiTreeConfig
 
     def __init__(self, **params):
-        self.cfg = DiTreeConfig(**params)
+        self.cfg = self.config_class(**params)
         self._backbones: dict[str, RRTBackbone] = {}
         self._load_s: dict[str, float] = {}
         self._policies: dict[str, object] = {}
@@ -131,15 +132,15 @@ class DiTree:
             c = self.cfg
             if not c.proposal and c.uniform_fraction > 0:
                 c = replace(c, proposal="policy")  # a fixed uniform share asks for the mixture
-            c = resolve_robot_defaults(c, "ditree", robot)
+            c = self._resolve(c, robot)
             if not c.proposal:
                 c = replace(c, proposal="policy")  # a robot without defaults
             if not c.batch_size:
                 c = replace(c, batch_size=8)
-            sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
-                                  goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
-                                  edge_steps=c.edge_steps, euler_steps=c.euler_steps)
-            self._policies[robot] = sampler.policy
+            flow = sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
+                                         goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
+                                         edge_steps=c.edge_steps, euler_steps=c.euler_steps)
+            self._policies[robot] = flow.policy
             if c.proposal == "adaptive":
                 uniform = UniformSampler(c.edge_steps, hold=c.adaptive_hold, ramp=c.adaptive_ramp)
                 sampler = AdaptiveSampler(sampler, uniform,
@@ -147,9 +148,18 @@ class DiTree:
             elif c.uniform_fraction > 0:
                 uniform = UniformSampler(c.edge_steps, hold=8)
                 sampler = MixtureSampler(sampler, uniform, c.uniform_fraction)
-            self._backbones[robot] = RRTBackbone(sampler, c, implementation="ditree RRT + flow policy")
+            self._backbones[robot] = self._make_backbone(sampler, c, flow)
             self._load_s[robot] = time.perf_counter() - t0
         return self._backbones[robot]
+
+    def _resolve(self, cfg: DiTreeConfig, robot: str) -> DiTreeConfig:
+        """``cfg`` with the robot's defaults for the unset tunables (a subclass adds its own)."""
+        return resolve_robot_defaults(cfg, "ditree", robot)
+
+    def _make_backbone(self, sampler, cfg: DiTreeConfig, flow) -> RRTBackbone:
+        """The search that runs with the tree's ``sampler`` (``flow``, the loaded policy's
+        sampler, alone or inside an adaptive or mixture sampler): DiTree's is the RRT backbone."""
+        return RRTBackbone(sampler, cfg, implementation="ditree RRT + flow policy")
 
     def prepare(self, problem: PlanningProblem) -> None:
         """Load the policy for this problem's robot (once per planner object)."""

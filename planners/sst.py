@@ -1,8 +1,10 @@
 """sst: Stable Sparse RRT (Li, Littlefield and Bekris, IJRR 2016).
 
 OMPL's ``control.SST`` is used where the installed OMPL can construct it (OMPL 2.0.1's Python
-bindings define no constructor for it, so on that version this module's own SST runs); each
-result's ``implementation`` says which one ran.
+bindings define no constructor for it, so on that version this module's own SST runs) and the
+run stops at its first solution with the length cost (an anytime run, which records its cost
+history, or a duration cost always runs this module's SST); each result's ``implementation``
+says which one ran.
 
 The project's own SST is the RRT backbone of :mod:`planners.tree` with SST's two rules:
 
@@ -15,11 +17,17 @@ The project's own SST is the RRT backbone of :mod:`planners.tree` with SST's two
   previous representative, which becomes inactive (never selected again) and is deleted with any
   chain of inactive ancestors that are left without children.
 
+* **best-cost pruning** (once a solution exists): a new node whose cost plus a lower bound of its
+  cost to the goal is not below the best solution's cost is not added.
+
 Expansion is Monte-Carlo propagation, as in the paper: one uniformly random action held for a
 random duration of ``min_steps..max_steps`` env steps. Every step of the edge is collision- and
-goal-checked (the backbone's rule); SST keeps no partial edges. The cost is the path's planar
-length. By default the search stops at the first solution (the comparison point of the benchmark);
-``anytime=True`` keeps improving it until the budget ends.
+goal-checked (the backbone's rule); SST keeps no partial edges. The cost (``cost``) is the path's
+planar length (the default) or its duration. By default the search stops at the first solution
+(the comparison point of the benchmark); ``anytime=True`` keeps improving it until the budget ends
+and records each improvement in ``PlanResult.cost_history``.
+
+:class:`SSTBackbone` takes any action sampler: :mod:`planners.ditree_sst` runs it with DiTree's.
 """
 
 from __future__ import annotations
@@ -31,12 +39,12 @@ import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import PlanResult, param, resolve_robot_defaults
+from .base import COST_METRICS, PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
 from .nn import NearestNeighbors
 from .ompl_rrt import check_durations
 from .samplers import UniformSampler
-from .tree import BackboneConfig, RRTBackbone, Tree
+from .tree import ActionSampler, BackboneConfig, RRTBackbone, Tree
 
 
 @dataclass
@@ -56,6 +64,8 @@ class SSTConfig(BackboneConfig):
                               "(car 64, ant 20)")
     anytime: bool = param(False, "keep improving the first solution until the budget ends "
                                  "(False: stop at the first solution)")
+    cost: str = param("length_m", "what SST minimises: 'length_m' (planar path length) or "
+                                  "'duration_s' (path duration, time-optimal)")
     implementation: str = param("auto", "'auto': OMPL's control.SST when the installed OMPL can "
                                         "construct it, else the project's; 'ditree': always the "
                                         "project's")
@@ -65,12 +75,40 @@ class SSTConfig(BackboneConfig):
                                 "max_steps": (0, None)}
 
 
-class SSTBackbone(RRTBackbone):
-    """The RRT backbone with SST's BestNear selection and witness pruning."""
+def check_cost(cfg) -> None:
+    if cfg.cost not in COST_METRICS:
+        raise ValueError(f"cost must be one of {', '.join(COST_METRICS)}, got {cfg.cost!r}")
 
-    def __init__(self, cfg: SSTConfig):
-        sampler = UniformSampler(cfg.max_steps, cfg.max_steps, cfg.min_steps)
-        super().__init__(sampler, cfg, implementation="ditree SST (numpy)")
+
+class SSTBackbone(RRTBackbone):
+    """The RRT backbone with SST's BestNear selection, witness pruning and best-cost pruning.
+
+    ``cfg`` needs ``selection_radius``, ``pruning_radius``, ``anytime`` and ``cost`` (an
+    :class:`SSTConfig`, or another planner's config with those fields); ``sampler`` defaults to
+    SST's Monte-Carlo propagation (``min_steps..max_steps``).
+    """
+
+    def __init__(self, cfg, sampler: ActionSampler | None = None,
+                 implementation: str = "ditree SST (numpy)"):
+        check_cost(cfg)
+        if sampler is None:
+            sampler = UniformSampler(cfg.max_steps, cfg.max_steps, cfg.min_steps)
+        super().__init__(sampler, cfg, implementation=implementation)
+        self.cost_metric = cfg.cost
+
+    def edge_cost(self, steps: np.ndarray, length: np.ndarray) -> np.ndarray:
+        if self.cost_metric == "duration_s":
+            return np.broadcast_to(steps * self.problem.dt, np.shape(length))
+        return length
+
+    def cost_to_go(self, state: np.ndarray) -> float:
+        """A lower bound of the cost from ``state`` to the goal region: the straight-line gap to
+        it (over the robot's ``max_speed`` for a duration cost; 0 for a robot without one)."""
+        gap = max(0.0, float(self.problem.goal_distance(state[None])[0]) - self.problem.goal_tolerance)
+        if self.cost_metric == "duration_s":
+            vmax = getattr(self.problem.robot, "max_speed", None)
+            return gap / vmax if vmax else 0.0
+        return gap
 
     def reset(self, problem: PlanningProblem, tree: Tree) -> None:
         super().reset(problem, tree)
@@ -100,8 +138,10 @@ class SSTBackbone(RRTBackbone):
         if not self.nn.alive(parent):
             return -1  # deactivated earlier in this batch
         end = edge_states[-1]
-        f = self.features(end[None])
         cost = tree.cost[parent] + edge_cost
+        if cost + self.cost_to_go(end) >= self.best_cost:
+            return -1  # cannot lead to a cheaper solution
+        f = self.features(end[None])
         w, d = self.witnesses.nearest(f)
         if d[0] > self.cfg.pruning_radius:
             w = int(self.witnesses.add(f)[0])
@@ -121,8 +161,11 @@ class SSTBackbone(RRTBackbone):
     def _deactivate(self, node: int) -> None:
         """Make a dominated node inactive and delete it and its inactive ancestors once leaves."""
         tree = self.tree
-        self.nn.remove(node)   # inactive: never selected again
-        while node > 0 and tree.children[node] == 0 and not self.nn.alive(node):
+        if not tree.alive[node]:
+            return  # retired (max_failures) and deleted with an inactive chain already
+        if self.nn.alive(node):
+            self.nn.remove(node)   # inactive: never selected again
+        while node > 0 and tree.alive[node] and tree.children[node] == 0 and not self.nn.alive(node):
             parent = int(tree.parent[node])
             tree.remove(node)
             node = parent
@@ -163,6 +206,7 @@ class SST:
         if self.cfg.implementation not in ("auto", "ditree"):
             raise ValueError(f"implementation must be 'auto' or 'ditree', got {self.cfg.implementation!r}")
         check_durations(self.cfg)
+        check_cost(self.cfg)
         if self.cfg.keep_valid_prefix:
             raise ValueError("SST keeps no partial edges; keep_valid_prefix must be False")
 
@@ -172,7 +216,9 @@ class SST:
         if cfg.selection_radius is None or cfg.pruning_radius is None:
             raise ValueError(f"no default SST radii for robot {problem.robot.name!r}; set "
                              "selection_radius and pruning_radius")
-        if cfg.implementation == "auto" and ompl_sst_available():
+        # OMPL's SST records no history and minimises length: ours runs anytime or for a duration
+        ompl = cfg.implementation == "auto" and not cfg.anytime and cfg.cost == "length_m"
+        if ompl and ompl_sst_available():
             return self._plan_ompl(problem, budget_s, seed, cfg)
         return SSTBackbone(cfg).run(problem, budget_s, seed)
 

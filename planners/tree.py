@@ -290,7 +290,8 @@ class RRTBackbone:
                goal: bool) -> int:
         """Add the edge's end state as a node (RRT always does); returns its id or -1.
 
-        ``edge_cost`` is the edge's planar length (path cost = the benchmark's path length).
+        ``edge_cost`` is :meth:`edge_cost` of the edge (RRT: its planar length, so a node's cost
+        is the benchmark's path length to it).
         """
         end = edge_states[-1]
         i = self.tree.add(end, parent, actions, edge_states, self.tree.cost[parent] + edge_cost)
@@ -300,6 +301,21 @@ class RRTBackbone:
     def stop_on_goal(self) -> bool:
         """Whether the first goal hit ends the search (RRT: yes)."""
         return True
+
+    #: What a node's cost measures (:data:`planners.base.COST_METRICS`); :meth:`edge_cost` agrees.
+    cost_metric = "length_m"
+
+    def edge_cost(self, steps: np.ndarray, length: np.ndarray) -> np.ndarray:
+        """The cost of edges of ``steps`` env steps and ``length`` metres (RRT: the length)."""
+        return length
+
+    def improve(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
+                deadline: Deadline) -> tuple[np.ndarray, float] | None:
+        """An anytime search's chance, between iterations after its first solution, to improve the
+        best path (``actions`` from the start, of cost ``cost``) outside the tree; returns a
+        cheaper ``(actions, cost)`` whose re-simulated path from the start is valid and reaches
+        the goal, or None. The backbone's search does nothing here."""
+        return None
 
     def record_failure(self, node: int) -> None:
         """Count a dropped expansion of ``node``; past ``max_failures`` the node is retired: it
@@ -339,9 +355,10 @@ class RRTBackbone:
         feedback = getattr(self.sampler, "feedback", None)
         K = cfg.batch_size
         iterations = 0
-        best_cost = float("inf")   # the best solution so far (its actions are copied: SST may
-        best_actions = None        # prune a goal node later)
+        self.best_cost = float("inf")   # the best solution so far (its actions are copied: SST
+        best_actions = None             # may prune a goal node later)
         found_at = float("nan")
+        history: list[list[float]] = []  # [elapsed, cost] at each improvement
         while not deadline.expired():
             with timer("sampling"):
                 targets = self.sample_targets(rng, K)
@@ -367,6 +384,7 @@ class RRTBackbone:
                 first_goal = first_true(problem.goal_reached(edge), lengths)
                 xy = problem.robot.position(traj)
                 run_length = np.cumsum(np.sqrt(((xy[:, 1:] - xy[:, :-1]) ** 2).sum(axis=-1)), axis=1)
+                run_cost = self.edge_cost(np.arange(1, T + 1)[None, :], run_length)
             iterations += K
             done = False
             kept = np.zeros(K, dtype=bool)
@@ -386,11 +404,13 @@ class RRTBackbone:
                 kept[k] = True
                 with timer("nearest_neighbour"):
                     i = self.insert(int(nodes[k]), actions[k, :L].copy(), edge[k, :L].copy(),
-                                    float(run_length[k, L - 1]), goal)
-                if goal and i >= 0 and tree.cost[i] < best_cost:
+                                    float(run_cost[k, L - 1]), goal)
+                if goal and i >= 0 and tree.cost[i] < self.best_cost:
+                    now = deadline.elapsed()
                     if best_actions is None:
-                        found_at = deadline.elapsed()
-                    best_cost, best_actions = float(tree.cost[i]), tree.path_actions(i)
+                        found_at = now
+                    self.best_cost, best_actions = float(tree.cost[i]), tree.path_actions(i)
+                    history.append([now, self.best_cost])
                     if self.stop_on_goal():
                         done, looked_at = True, k + 1
                         break
@@ -398,6 +418,11 @@ class RRTBackbone:
                 feedback(kept[:looked_at])
             if done:
                 break
+            if best_actions is not None and not deadline.expired():
+                better = self.improve(best_actions, self.best_cost, rng, deadline)
+                if better is not None and better[1] < self.best_cost:
+                    best_actions, self.best_cost = better[0], float(better[1])
+                    history.append([deadline.elapsed(), self.best_cost])
 
         common: dict[str, Any] = dict(
             iterations=iterations, tree_size=len(tree), time_split=dict(timer.totals),
@@ -406,7 +431,9 @@ class RRTBackbone:
             extra={"nodes_added": tree.count, "nn_rebuilds": self.nn.rebuilds,
                    "expansions_dropped": int(tree.failures[:tree.count].sum()),
                    "nodes_retired": self.retired})
+        if not self.stop_on_goal():
+            common.update(cost_history=history, cost_metric=self.cost_metric)
         if best_actions is None:
             return PlanResult.failure(problem, **common)
-        common["extra"]["solution_cost"] = best_cost
+        common["extra"]["solution_cost"] = self.best_cost
         return finish_path(problem, best_actions, found_at, common)

@@ -111,6 +111,17 @@ def casadi_model():
     return SimpleNamespace(x=x, u=u, xdot=xdot, f_expl=f_expl, step=step)
 
 
+def terminal_speed(params=None) -> float:
+    """The highest forward speed the car can reach from rest [m/s]: where full throttle's drive
+    force equals the drag, ``(CM1 - CM2 v) - CR2 v^2 - CR0 = 0`` (the tanh is 1 at such speeds).
+    Below it, the speed under any action stays below it (the Euler step does not overshoot at
+    DT: the force's slope there is about -0.1 N per m/s against M = 0.043 kg). A lower bound on
+    a path's remaining duration is its straight-line distance over this speed."""
+    p = nominal_params() if params is None else params
+    a, b, c = float(p["CR2"]), float(p["CM2"]), float(p["CR0"]) - float(p["CM1"])
+    return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+
 def _check_shapes(states: np.ndarray, actions: np.ndarray) -> None:
     check_batch(states, actions, STATE_DIM, ACTION_DIM)
 

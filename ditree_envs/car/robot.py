@@ -54,6 +54,8 @@ class CarRobot:
     goal_tolerance = GOAL_TOLERANCE
     local_map_size = LOCAL_MAP_SIZE
     cell_size = CELL_SIZE
+    #: Upper bound of the speed from rest [m/s] (admissible cost-to-go bounds for duration costs).
+    max_speed = dynamics.terminal_speed()
 
     def propagate(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         return dynamics.propagate(states, actions)

@@ -1,0 +1,271 @@
+"""ditree-sst: DiTree's learned sampler on the SST backbone, an anytime planner.
+
+The first solution comes exactly as in DiTree (the same tree rules, sampler and random draws, so
+the same path at the same time for the same seed); the search then keeps going until the budget
+ends, and the best path only gets cheaper. The cost is the path's duration (``cost="duration_s"``,
+time-optimal; ``"length_m"`` minimises planar length). Three mechanisms improve it:
+
+* **SST's rules** (:class:`planners.sst.SSTBackbone`), from the first solution on
+  (``sst_from_start`` applies them from the start): BestNear selection within
+  ``selection_radius``, one active node per witness ball of ``pruning_radius`` (a new node that is
+  dearer than its witness's representative is not added; a cheaper one replaces it), and best-cost
+  pruning (no node whose cost plus the straight-line time to the goal at the robot's top speed is
+  not below the best solution's). At the switch the tree grown so far is thinned by the same
+  witness rule (:meth:`DiTreeSSTBackbone.switch_to_sst`); nodes are no longer retired for
+  dropped expansions after it.
+* **Shortcutting with the policy** (:meth:`DiTreeSSTBackbone.improve`), between tree iterations
+  for a ``shortcut_share`` of the time after the first solution: from ``shortcut_batch`` random
+  states of the best path the policy is rolled out towards a later path state (or the goal); a
+  rollout that, before any collision, reaches the goal or comes within the tolerance of a path
+  state further along than the steps it took is spliced in (path prefix + rollout + the rest of
+  the path's actions). The spliced path is re-simulated from the start and kept only when it is
+  valid, reaches the goal and is cheaper, so the returned path stays exactly what the dynamics
+  give.
+* ``anytime=False`` stops at the first solution (then ditree-sst is DiTree on SST's tree rules).
+
+Every improvement is recorded in ``PlanResult.cost_history`` (``[t, cost]``); ``extra`` counts the
+shortcut attempts and acceptances. Tunables left unset take the robot's DiTree defaults, and its
+``ditree-sst`` ones (the radii) from the robot registry.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ditree_envs.problem import PlanningProblem
+
+from .base import Deadline, PlanResult, param, resolve_robot_defaults
+from .checks import Ranges
+from .ditree import DiTree, DiTreeConfig
+from .nn import NearestNeighbors
+from .sst import SSTBackbone
+from .tree import RRTBackbone
+
+
+@dataclass
+class DiTreeSSTConfig(DiTreeConfig):
+    """DiTree's tunables plus SST's radii, the objective and the shortcutting pass."""
+
+    selection_radius: float | None = param(None, "SST's δ_BN [m]: the cheapest active node within "
+                                                 "this radius of the target is expanded; None: "
+                                                 "the robot's default")
+    pruning_radius: float | None = param(None, "SST's δ_s [m]: one active node per witness ball "
+                                               "of this radius; None: the robot's default")
+    anytime: bool = param(True, "use the whole budget to improve the first solution (False: "
+                                "stop at the first solution)")
+    cost: str = param("duration_s", "the objective: 'duration_s' (path duration) or 'length_m' "
+                                    "(planar path length)")
+    sst_from_start: bool = param(False, "use SST's selection and pruning from the start (False: "
+                                        "DiTree's nearest-node rule until the first solution, so "
+                                        "the first path comes as fast as DiTree's, then SST's)")
+    shortcut: bool = param(True, "after the first solution, splice policy rollouts between path "
+                                 "states into the best path when they are valid and cheaper")
+    shortcut_share: float = param(0.5, "share of the time after the first solution spent "
+                                       "shortcutting (the rest grows the tree)")
+    shortcut_batch: int = param(16, "policy rollouts per shortcut attempt (one batched call)")
+    shortcut_goal_share: float = param(0.25, "share of shortcut rollouts aimed at the goal "
+                                             "rather than at a later path state")
+    shortcut_tol_m: float = param(0.05, "a rollout joins the path where its position is this "
+                                        "close to a later path state's [m]")
+    shortcut_tol: float = param(0.1, "... and every state coordinate is within this many of that "
+                                     "coordinate's standard deviations along the path")
+
+    RANGES: ClassVar[Ranges] = {**DiTreeConfig.RANGES, "selection_radius": (0.0, None),
+                                "pruning_radius": (0.0, None), "shortcut_share": (0.0, 1.0),
+                                "shortcut_batch": (1, None), "shortcut_goal_share": (0.0, 1.0),
+                                "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None)}
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from .sst import check_cost
+        check_cost(self)
+
+
+class DiTreeSSTBackbone(SSTBackbone):
+    """SST's tree rules with a learned sampler, plus policy shortcutting of the best path.
+
+    Args:
+        sampler: the tree's action sampler (DiTree's, possibly adaptive).
+        cfg: a :class:`DiTreeSSTConfig` with the robot's defaults resolved.
+        shortcut_sampler: the flow-policy sampler the shortcuts roll out (its goal bias 0: the
+            targets are chosen here), or None for no shortcutting.
+    """
+
+    def __init__(self, sampler, cfg: DiTreeSSTConfig, shortcut_sampler=None):
+        super().__init__(cfg, sampler=sampler, implementation="ditree SST + flow policy")
+        self.shortcut_sampler = shortcut_sampler if cfg.shortcut else None
+
+    def reset(self, problem: PlanningProblem, tree) -> None:
+        super().reset(problem, tree)
+        self.sst_on = bool(self.cfg.sst_from_start)
+        self._path_key: int | None = None
+        self._improving_since: float | None = None
+        self._shortcut_s = 0.0
+        self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0}
+
+    def stop_on_goal(self) -> bool:
+        return not self.cfg.anytime
+
+    # --- DiTree's rules until the first solution, SST's after it -------------------------------
+    def select(self, target_features: np.ndarray) -> np.ndarray:
+        if not self.sst_on:
+            return RRTBackbone.select(self, target_features)
+        return super().select(target_features)
+
+    def insert(self, parent: int, actions: np.ndarray, edge_states: np.ndarray, edge_cost: float,
+               goal: bool) -> int:
+        if not self.sst_on:
+            return RRTBackbone.insert(self, parent, actions, edge_states, edge_cost, goal)
+        return super().insert(parent, actions, edge_states, edge_cost, goal)
+
+    def record_failure(self, node: int) -> None:
+        if self.sst_on:  # SST's witnesses decide which nodes stay active, not dropped expansions
+            self.tree.failures[node] += 1
+            return
+        super().record_failure(node)
+
+    def switch_to_sst(self) -> None:
+        """Apply SST's rules to the tree grown so far: cheapest first, every active node becomes
+        the representative of a new witness unless a cheaper one lies within ``pruning_radius``,
+        in which case it is deactivated (and deleted with its inactive ancestors once leaves)."""
+        self.sst_on = True
+        tree = self.tree
+        ids = np.flatnonzero(tree.alive[:tree.count])
+        ids = np.array([i for i in ids if self.nn.alive(int(i))], dtype=np.intp)
+        ids = ids[np.argsort(tree.cost[ids], kind="stable")]
+        self.witnesses = NearestNeighbors(self.nn.dim)
+        self.rep = []
+        feats = self.features(tree.states[ids])
+        for i, f in zip(ids, feats):
+            if len(self.rep):
+                _, d = self.witnesses.nearest(f[None])
+                if d[0] <= self.cfg.pruning_radius:
+                    self._deactivate(int(i))
+                    continue
+            self.witnesses.add(f[None])
+            self.rep.append(int(i))
+
+    def path_cost(self, states: np.ndarray, actions: np.ndarray) -> float:
+        if self.cost_metric == "duration_s":
+            return len(actions) * self.problem.dt
+        return self.problem.path_length(states)
+
+    def improve(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
+                deadline: Deadline):
+        if not self.sst_on:
+            self.switch_to_sst()
+        if self.shortcut_sampler is None or len(actions) < 2:
+            return None
+        now = deadline.elapsed()
+        if self._improving_since is None:
+            self._improving_since = now
+        if self._shortcut_s > self.cfg.shortcut_share * (now - self._improving_since):
+            return None
+        t0 = time.perf_counter()
+        try:
+            return self._shortcut(actions, cost, rng, deadline)
+        finally:
+            self._shortcut_s += time.perf_counter() - t0
+
+    def _path_states(self, actions: np.ndarray) -> np.ndarray:
+        if self._path_key != id(actions):
+            self._path = self.problem.propagate(self.problem.start[None], actions[None])[0]
+            self._path_key = id(actions)
+        return self._path
+
+    def _shortcut(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
+                  deadline: Deadline):
+        """One batch of policy rollouts from the best path; the cheapest valid splice, or None."""
+        problem, cfg = self.problem, self.cfg
+        path = self._path_states(actions)
+        T = len(actions)
+        K = cfg.shortcut_batch
+        E = self.shortcut_sampler.edge_steps
+        starts_i = rng.integers(0, T - 1, K)
+        ahead = starts_i + rng.integers(E // 2, 3 * E + 1, K)
+        to_goal = (rng.random(K) < cfg.shortcut_goal_share) | (ahead >= T)
+        targets = problem.robot.position(path[np.minimum(ahead, T)])
+        targets[to_goal] = problem.goal
+        prev = np.where((starts_i > 0)[:, None], actions[np.maximum(starts_i - 1, 0)], 0.0)
+        roll_actions = np.asarray(self.shortcut_sampler.sample(problem, path[starts_i], targets, rng=rng,
+                                                               prev_actions=prev), dtype=np.float64)
+        if deadline.expired():
+            return None
+        roll = problem.propagate(path[starts_i], roll_actions)[:, 1:]       # [K, E, n]
+        bad = ~problem.is_valid(roll)
+        goal = problem.goal_reached(roll)
+        self.shortcut_stats["shortcut_batches"] += 1
+        candidates = []   # (new step count, start index, rollout row, rollout steps, rejoin index)
+        xy_path = problem.robot.position(path)
+        scale = path.std(axis=0) + 1e-6
+        roll_xy = problem.robot.position(roll)
+        for k in range(K):
+            i = int(starts_i[k])
+            fb = int(np.argmax(bad[k])) if bad[k].any() else E
+            fg = int(np.argmax(goal[k])) if goal[k].any() else E
+            if fg < fb and i + fg + 1 < T:
+                candidates.append((i + fg + 1, i, k, fg + 1, T))
+            if fb == 0:
+                continue
+            # rollout step t (state roll[k, t]) rejoining path state j saves j - i - (t + 1) steps
+            d = np.linalg.norm(roll_xy[k, :fb, None, :] - xy_path[None, i + 1:, :], axis=-1)
+            t_idx, j_off = np.nonzero(d <= cfg.shortcut_tol_m)
+            if not len(t_idx):
+                continue
+            j = i + 1 + j_off
+            gain = j - i - (t_idx + 1)
+            ok = gain > 0
+            if not ok.any():
+                continue
+            t_idx, j, gain = t_idx[ok], j[ok], gain[ok]
+            close = (np.abs(roll[k, t_idx] - path[j]) <= cfg.shortcut_tol * scale).all(axis=1)
+            if close.any():
+                best = int(np.argmax(np.where(close, gain, -1)))
+                t, jj = int(t_idx[best]), int(j[best])
+                candidates.append((T - int(gain[best]), i, k, t + 1, jj))
+        self.shortcut_stats["shortcut_candidates"] += len(candidates)
+        for _, i, k, n_roll, j in sorted(candidates)[:3]:
+            new = np.concatenate([actions[:i], roll_actions[k, :n_roll], actions[j:]], axis=0)
+            states = problem.propagate(problem.start[None], new[None])[0]
+            hit = np.flatnonzero(problem.goal_reached(states[1:]))
+            if not len(hit):
+                continue
+            new, states = new[:hit[0] + 1], states[:hit[0] + 2]
+            if not problem.is_valid(states).all():
+                continue
+            c = self.path_cost(states, new)
+            if c < cost:
+                self.shortcut_stats["shortcuts_kept"] += 1
+                self._path, self._path_key = states, id(new)
+                return new, c
+        return None
+
+
+class DiTreeSST(DiTree):
+    """DiTree's sampler on the SST backbone, anytime by default (see the module doc)."""
+
+    name = "ditree-sst"
+    config_class: ClassVar[type] = DiTreeSSTConfig
+
+    def _resolve(self, cfg: DiTreeSSTConfig, robot: str) -> DiTreeSSTConfig:
+        cfg = resolve_robot_defaults(cfg, "ditree-sst", robot)  # its own first, then DiTree's
+        cfg = super()._resolve(cfg, robot)
+        if cfg.selection_radius is None or cfg.pruning_radius is None:
+            raise ValueError(f"no default ditree-sst radii for robot {robot!r}; set "
+                             "selection_radius and pruning_radius")
+        return cfg
+
+    def _make_backbone(self, sampler, cfg: DiTreeSSTConfig, flow) -> DiTreeSSTBackbone:
+        from .learning.sampler import FlowSampler
+        shortcut = FlowSampler(policy=flow.policy, robot=flow.robot, goal_bias=0.0,
+                               execute_steps=flow.execute_steps, edge_steps=flow.edge_steps)
+        return DiTreeSSTBackbone(sampler, cfg, shortcut)
+
+    def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
+        result = super().plan(problem, budget_s, seed)
+        result.extra.update(self._backbone(problem.robot.name).shortcut_stats)
+        return result

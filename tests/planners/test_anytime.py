@@ -1,0 +1,161 @@
+"""Anytime planning: sst's and ditree-sst's cost histories, best-cost pruning, the objective, and
+ditree-sst's policy shortcutting (a splice that is valid and cheaper is kept; a path it returns
+re-simulates exactly)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ditree_envs.car.robot import CAR
+from ditree_envs.maze import Maze
+from ditree_envs.problem import PlanningProblem
+from planners import make_planner
+from planners.base import COST_METRICS, Deadline
+from planners.samplers import UniformSampler
+
+OPEN = [[1] * 7] + [[1, 0, 0, 0, 0, 0, 1] for _ in range(5)] + [[1] * 7]
+
+
+@pytest.fixture(scope="module")
+def open_map() -> PlanningProblem:
+    maze = Maze.load(OPEN, name="open")
+    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((1, 1)), 0.0),
+                           maze.cell_to_world((5, 5)), CAR.goal_tolerance, name="open")
+
+
+def _check_path(problem: PlanningProblem, result) -> None:
+    replay = problem.propagate(problem.start[None], result.actions[None])[0]
+    np.testing.assert_allclose(replay, result.states, atol=1e-9)
+    assert problem.is_valid(replay).all() and problem.goal_reached(replay[-1:])[0]
+
+
+def _check_history(result, budget: float) -> None:
+    h = np.asarray(result.cost_history, dtype=float)
+    assert result.cost_metric in COST_METRICS and h.ndim == 2 and h.shape[1] == 2 and len(h) >= 1
+    assert h[0, 0] == pytest.approx(result.time_to_solution_s, abs=1e-9)
+    assert (np.diff(h[:, 0]) >= 0).all() and (h[:, 0] <= budget + 0.5).all()
+    assert (np.diff(h[:, 1]) < 0).all()  # only improvements are recorded
+    final = result.path_duration_s if result.cost_metric == "duration_s" else result.path_length_m
+    assert final <= h[-1, 1] + 1e-9  # re-simulation may only reach the goal earlier
+
+
+def test_sst_first_solution_has_no_history(open_map):
+    r = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert r.success and r.cost_history == [] and r.cost_metric == ""
+
+
+@pytest.mark.parametrize("cost", COST_METRICS)
+def test_anytime_sst_records_each_improvement_in_its_objective(open_map, cost):
+    r = make_planner("sst", implementation="ditree", anytime=True, cost=cost).plan(open_map, 1.5, 3)
+    assert r.success
+    _check_path(open_map, r)
+    _check_history(r, 1.5)
+    assert r.cost_metric == cost
+    assert r.params["cost"] == cost and r.params["anytime"] is True
+
+
+def test_unknown_objective_names_the_choices():
+    with pytest.raises(ValueError, match="duration_s, length_m"):
+        make_planner("sst", cost="energy")
+    with pytest.raises(ValueError, match="duration_s, length_m"):
+        make_planner("ditree-sst", cost="energy")
+    with pytest.raises(ValueError, match="shortcut_share"):
+        make_planner("ditree-sst", shortcut_share=1.5)
+
+
+def test_best_cost_bound_is_admissible_for_the_car():
+    """The duration bound divides the straight-line gap by the car's top speed from rest: no
+    action sequence drives faster."""
+    from ditree_envs.car import dynamics
+
+    rng = np.random.default_rng(0)
+    start = np.zeros((64, dynamics.STATE_DIM))
+    acts = rng.uniform(dynamics.ACTION_LOW, dynamics.ACTION_HIGH, (64, 1, 2))
+    acts = np.repeat(acts, 1500, axis=1)  # each row holds one random action for 30 s
+    acts[:8, :, 0] = 10.0                 # and a few rows hold full throttle
+    v = dynamics.propagate(start, acts)[..., 3]
+    assert v.max() <= CAR.max_speed + 1e-9
+    assert v.max() > 0.99 * CAR.max_speed
+
+
+torch = pytest.importorskip("torch")
+
+
+def test_ditree_sst_improves_and_returns_exact_paths(open_map):
+    torch.set_num_threads(1)
+    planner = make_planner("ditree-sst")
+    improved = 0
+    for seed in range(3):
+        r = planner.plan(open_map, 2.0, seed)
+        assert r.success, seed
+        _check_path(open_map, r)
+        _check_history(r, 2.0)
+        assert r.cost_metric == "duration_s" and r.implementation == "ditree SST + flow policy"
+        assert r.path_duration_s == pytest.approx(len(r.actions) * open_map.dt)
+        assert r.extra["shortcut_batches"] > 0
+        improved += len(r.cost_history) > 1
+    assert improved >= 2  # on an open map the first path is never the best one for long
+    first = make_planner("ditree-sst", anytime=False).plan(open_map, 5.0, 0)
+    assert first.success and first.cost_history == [] and first.time_to_solution_s < 2.0
+
+
+def test_ditree_sst_first_solution_is_ditrees(open_map):
+    """Until its first solution ditree-sst grows DiTree's tree with DiTree's draws: for the same
+    seed its first path is DiTree's (then SST's rules and the shortcuts take over)."""
+    for seed in range(2):
+        ditree = make_planner("ditree").plan(open_map, 5.0, seed)
+        sst = make_planner("ditree-sst", anytime=False).plan(open_map, 5.0, seed)
+        assert ditree.success and sst.success
+        np.testing.assert_array_equal(sst.actions, ditree.actions)
+        anytime = make_planner("ditree-sst").plan(open_map, 1.0, seed)
+        assert anytime.cost_history[0][1] == pytest.approx(ditree.path_duration_s)
+
+
+class _Replay:
+    """A stand-in for the policy's sampler that always proposes the given actions."""
+
+    def __init__(self, actions: np.ndarray, edge_steps: int):
+        self.actions, self.edge_steps = actions, edge_steps
+
+    def sample(self, problem, states, targets, *, rng=None, prev_actions=None):
+        return np.repeat(self.actions[None, :self.edge_steps], len(states), axis=0)
+
+
+def test_shortcut_splices_out_a_detour_and_keeps_only_valid_cheaper_paths(open_map):
+    """A path that waits 50 steps at the start before driving a solution: rolling the solution's
+    own first actions out from any waiting state rejoins the path further along, so a splice
+    saves the remaining wait; the kept path re-simulates, reaches the goal and is cheaper."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert solution.success
+    wait = np.zeros((50, open_map.action_dim))  # at rest with zero rates the car stays put
+    detour = np.concatenate([wait, solution.actions])
+    cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=8, shortcut_goal_share=0.0)
+    backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=_Replay(solution.actions, 32))
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    cost = len(detour) * open_map.dt
+    rng = np.random.default_rng(0)
+    better = None
+    for _ in range(20):
+        better = backbone._shortcut(detour, cost, rng, Deadline(10.0))
+        if better is not None:
+            break
+    assert better is not None
+    actions, new_cost = better
+    assert new_cost < cost and new_cost == pytest.approx(len(actions) * open_map.dt)
+    replay = open_map.propagate(open_map.start[None], actions[None])[0]
+    assert open_map.is_valid(replay).all() and open_map.goal_reached(replay[-1:])[0]
+    assert backbone.shortcut_stats["shortcuts_kept"] == 1
+
+    # a rollout into a wall is never spliced in
+    into_wall = np.tile([10.0, 0.0], (64, 1))  # full throttle straight ahead, from the start's heading
+    blocked = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=_Replay(into_wall, 64))
+    blocked.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    tight = solution.actions
+    for _ in range(10):
+        out = blocked._shortcut(tight, len(tight) * open_map.dt, rng, Deadline(10.0))
+        if out is not None:
+            assert open_map.is_valid(open_map.propagate(open_map.start[None], out[0][None])[0]).all()
