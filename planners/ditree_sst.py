@@ -13,6 +13,9 @@ time-optimal; ``"length_m"`` minimises planar length). Three mechanisms improve 
   not below the best solution's). At the switch the tree grown so far is thinned by the same
   witness rule (:meth:`DiTreeSSTBackbone.switch_to_sst`); nodes are no longer retired for
   dropped expansions after it.
+* **Uniform expansions** after the first solution: a ``uniform_share`` of the expansions use
+  SST's Monte-Carlo propagation instead of the policy. The policy drives as fast as the expert it
+  imitates; for a time-optimal path the tree needs edges at other speeds too.
 * **Shortcutting with the policy** (:meth:`DiTreeSSTBackbone.improve`), between tree iterations
   for a ``shortcut_share`` of the time after the first solution: from ``shortcut_batch`` random
   states of the best path the policy is rolled out towards a later path state (or the goal); a
@@ -42,6 +45,7 @@ from .base import Deadline, PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
 from .ditree import DiTree, DiTreeConfig
 from .nn import NearestNeighbors
+from .samplers import MixtureSampler, UniformSampler
 from .sst import SSTBackbone
 from .tree import RRTBackbone
 
@@ -62,9 +66,14 @@ class DiTreeSSTConfig(DiTreeConfig):
     sst_from_start: bool = param(False, "use SST's selection and pruning from the start (False: "
                                         "DiTree's nearest-node rule until the first solution, so "
                                         "the first path comes as fast as DiTree's, then SST's)")
+    uniform_share: float = param(0.75, "after the first solution, the share of expansions that "
+                                      "use SST's Monte-Carlo propagation (one uniform random "
+                                      "action held for edge_steps/8..edge_steps steps) instead "
+                                      "of the tree's sampler: uniform edges drive at any speed, "
+                                      "the policy as fast as its expert")
     shortcut: bool = param(True, "after the first solution, splice policy rollouts between path "
                                  "states into the best path when they are valid and cheaper")
-    shortcut_share: float = param(0.5, "share of the time after the first solution spent "
+    shortcut_share: float = param(0.25, "share of the time after the first solution spent "
                                        "shortcutting (the rest grows the tree)")
     shortcut_batch: int = param(16, "policy rollouts per shortcut attempt (one batched call)")
     shortcut_goal_share: float = param(0.25, "share of shortcut rollouts aimed at the goal "
@@ -76,6 +85,7 @@ class DiTreeSSTConfig(DiTreeConfig):
 
     RANGES: ClassVar[Ranges] = {**DiTreeConfig.RANGES, "selection_radius": (0.0, None),
                                 "pruning_radius": (0.0, None), "shortcut_share": (0.0, 1.0),
+                                "uniform_share": (0.0, 1.0),
                                 "shortcut_batch": (1, None), "shortcut_goal_share": (0.0, 1.0),
                                 "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None)}
 
@@ -96,12 +106,17 @@ class DiTreeSSTBackbone(SSTBackbone):
     """
 
     def __init__(self, sampler, cfg: DiTreeSSTConfig, shortcut_sampler=None):
-        super().__init__(cfg, sampler=sampler, implementation="ditree SST + flow policy")
+        edge = int(cfg.edge_steps or 64)
+        self.mixture = MixtureSampler(sampler, UniformSampler(edge, edge, max(1, edge // 8)), 0.0)
+        super().__init__(cfg, sampler=self.mixture, implementation="ditree SST + flow policy")
         self.shortcut_sampler = shortcut_sampler if cfg.shortcut else None
 
     def reset(self, problem: PlanningProblem, tree) -> None:
         super().reset(problem, tree)
-        self.sst_on = bool(self.cfg.sst_from_start)
+        self.sst_on = False
+        self.mixture.fraction = 0.0   # the tree's own sampler alone until the switch
+        if self.cfg.sst_from_start:
+            self.switch_to_sst()
         self._path_key: int | None = None
         self._improving_since: float | None = None
         self._shortcut_s = 0.0
@@ -133,6 +148,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         the representative of a new witness unless a cheaper one lies within ``pruning_radius``,
         in which case it is deactivated (and deleted with its inactive ancestors once leaves)."""
         self.sst_on = True
+        self.mixture.fraction = self.cfg.uniform_share
         tree = self.tree
         ids = np.flatnonzero(tree.alive[:tree.count])
         ids = np.array([i for i in ids if self.nn.alive(int(i))], dtype=np.intp)

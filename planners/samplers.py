@@ -86,14 +86,38 @@ class MixtureSampler:
 
     def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                rng: np.random.Generator, context=None):
-        use_second = rng.random(len(states)) < self.fraction
+        if self.fraction > 0:
+            use_second = rng.random(len(states)) < self.fraction
+        else:  # no draw: with fraction 0 the first sampler sees exactly the draws it would alone
+            use_second = np.zeros(len(states), dtype=bool)
+        self._pending = use_second
         return split_rows(self.first, self.second, use_second, problem, states, targets, rng, context)
+
+    def feedback(self, kept: np.ndarray) -> None:
+        """Pass each sampler the outcomes of its own rows of the last :meth:`sample`."""
+        use_second = getattr(self, "_pending", None)
+        if use_second is None:
+            return
+        self._pending = None
+        kept = np.asarray(kept, dtype=bool)
+        mask = use_second[:len(kept)]
+        for sampler, rows in ((self.first, ~mask), (self.second, mask)):
+            if hasattr(sampler, "feedback"):
+                sampler.feedback(kept[rows])
+
+    def reset(self) -> None:
+        self._pending = None
+        for sampler in (self.first, self.second):
+            if hasattr(sampler, "reset"):
+                sampler.reset()
 
 
 def split_rows(first, second, use_second: np.ndarray, problem: PlanningProblem, states: np.ndarray,
-               targets: np.ndarray, rng: np.random.Generator, context=None) -> np.ndarray:
+               targets: np.ndarray, rng: np.random.Generator, context=None):
     """Rows where ``use_second`` is True from ``second``, the others from ``first`` (each sampler
-    sees only its rows and their context), put back in their own rows."""
+    sees only its rows and their context), put back in their own rows. Where either returns
+    ``(actions, lengths)`` the result does too (a sampler without lengths uses whole edges);
+    both must return edges of the same length."""
     if not use_second.any():
         return first.sample(problem, states, targets, rng=rng, context=context)
     if use_second.all():
@@ -102,10 +126,19 @@ def split_rows(first, second, use_second: np.ndarray, problem: PlanningProblem, 
                      context=_subset(context, ~use_second))
     b = second.sample(problem, states[use_second], targets[use_second], rng=rng,
                       context=_subset(context, use_second))
+    (a, la), (b, lb) = (x if isinstance(x, tuple) else (x, None) for x in (a, b))
+    if a.shape[1:] != b.shape[1:]:
+        raise ValueError(f"mixed samplers must return edges of one shape, got {a.shape[1:]} and "
+                         f"{b.shape[1:]}")
     out = np.empty((len(states),) + a.shape[1:])
     out[~use_second] = a
     out[use_second] = b
-    return out
+    if la is None and lb is None:
+        return out
+    lengths = np.empty(len(states), dtype=np.intp)
+    lengths[~use_second] = a.shape[1] if la is None else la
+    lengths[use_second] = b.shape[1] if lb is None else lb
+    return out, lengths
 
 
 def _subset(context, mask: np.ndarray):

@@ -94,6 +94,42 @@ def test_a_fraction_outside_zero_one_is_refused(fraction):
         MixtureSampler(_Recorder(0.0), _Recorder(1.0), fraction)
 
 
+def test_fraction_zero_draws_nothing_so_the_first_sampler_sees_its_own_draws(problem):
+    states = _rows(20)
+    rng_alone, rng_mix = np.random.default_rng(5), np.random.default_rng(5)
+    alone = _Recorder(0.0).sample(problem, states, states, rng=rng_alone)
+    mixed = MixtureSampler(_Recorder(0.0), _Recorder(1.0), 0.0).sample(problem, states, states, rng=rng_mix)
+    np.testing.assert_array_equal(alone, mixed)
+    assert rng_alone.random() == rng_mix.random()
+
+
+class _Lengths(_Recorder):
+    """A recorder that returns ``(actions, lengths)`` and keeps the feedback it is given."""
+
+    def __init__(self, label: float):
+        super().__init__(label)
+        self.fed: list[np.ndarray] = []
+
+    def sample(self, problem, states, targets, *, rng, context=None):
+        return super().sample(problem, states, targets, rng=rng, context=context), np.full(len(states), 2)
+
+    def feedback(self, kept):
+        self.fed.append(np.asarray(kept).copy())
+
+
+def test_lengths_and_feedback_go_to_each_samplers_own_rows(problem):
+    first, second = _Lengths(0.0), _Recorder(1.0)
+    states = _rows(40)
+    mix = MixtureSampler(first, second, 0.5)
+    out, lengths = mix.sample(problem, states, states, rng=np.random.default_rng(1))
+    from_first = out[:, 0, 0] == 0.0
+    assert 0 < from_first.sum() < 40
+    np.testing.assert_array_equal(lengths, np.where(from_first, 2, HORIZON))
+    kept = np.arange(40) % 3 == 0
+    mix.feedback(kept[:30])  # a goal ended the batch after 30 rows
+    np.testing.assert_array_equal(first.fed[0], kept[:30][from_first[:30]])
+
+
 # --- the adaptive proposal ------------------------------------------------------------------------
 def _two_regions(k: int) -> np.ndarray:
     """``k`` rows at x = 0.5 (region 0) and ``k`` at x = 4.5 (region 2 with 2 m regions)."""
