@@ -72,9 +72,15 @@ def _quantile(values: list[float], q: float) -> float:
 
 
 def _parse_value(text: str):
+    """A Python literal (``True``, ``1.0``, ``'x'``), else JSON (``true``, ``null``, as
+    ``ditree-bench --param`` takes), else the text itself."""
     try:
         return ast.literal_eval(text)
     except (ValueError, SyntaxError):
+        pass
+    try:
+        return json.loads(text)
+    except ValueError:
         return text
 
 

@@ -66,7 +66,7 @@ class DiTreeSSTConfig(DiTreeConfig):
     sst_from_start: bool = param(False, "use SST's selection and pruning from the start (False: "
                                         "DiTree's nearest-node rule until the first solution, so "
                                         "the first path comes as fast as DiTree's, then SST's)")
-    uniform_share: float = param(0.75, "after the first solution, the share of expansions that "
+    uniform_share: float = param(1.0, "after the first solution, the share of expansions that "
                                       "use SST's Monte-Carlo propagation (one uniform random "
                                       "action held for edge_steps/8..edge_steps steps) instead "
                                       "of the tree's sampler: uniform edges drive at any speed, "
