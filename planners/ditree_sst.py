@@ -117,7 +117,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         self.mixture.fraction = 0.0   # the tree's own sampler alone until the switch
         if self.cfg.sst_from_start:
             self.switch_to_sst()
-        self._path_key: int | None = None
+        self._path_of: np.ndarray | None = None   # the actions whose states self._path holds
         self._improving_since: float | None = None
         self._shortcut_s = 0.0
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0}
@@ -188,9 +188,9 @@ class DiTreeSSTBackbone(SSTBackbone):
             self._shortcut_s += time.perf_counter() - t0
 
     def _path_states(self, actions: np.ndarray) -> np.ndarray:
-        if self._path_key != id(actions):
+        if self._path_of is not actions:
             self._path = self.problem.propagate(self.problem.start[None], actions[None])[0]
-            self._path_key = id(actions)
+            self._path_of = actions
         return self._path
 
     def _shortcut(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
@@ -256,7 +256,7 @@ class DiTreeSSTBackbone(SSTBackbone):
             c = self.path_cost(states, new)
             if c < cost:
                 self.shortcut_stats["shortcuts_kept"] += 1
-                self._path, self._path_key = states, id(new)
+                self._path, self._path_of = states, new
                 return new, c
         return None
 
