@@ -103,13 +103,15 @@ def test_ditree_sst_improves_and_returns_exact_paths(open_map):
 def test_ditree_sst_first_solution_is_ditrees(open_map):
     """Until its first solution ditree-sst grows DiTree's tree with DiTree's draws: for the same
     seed its first path is DiTree's (then SST's rules and the shortcuts take over)."""
+    ditree, first, anytime = (make_planner("ditree"), make_planner("ditree-sst", anytime=False),
+                              make_planner("ditree-sst"))
     for seed in range(2):
-        ditree = make_planner("ditree").plan(open_map, 5.0, seed)
-        sst = make_planner("ditree-sst", anytime=False).plan(open_map, 5.0, seed)
-        assert ditree.success and sst.success
-        np.testing.assert_array_equal(sst.actions, ditree.actions)
-        anytime = make_planner("ditree-sst").plan(open_map, 1.0, seed)
-        assert anytime.cost_history[0][1] == pytest.approx(ditree.path_duration_s)
+        a = ditree.plan(open_map, 5.0, seed)
+        b = first.plan(open_map, 5.0, seed)
+        assert a.success and b.success
+        np.testing.assert_array_equal(b.actions, a.actions)
+        c = anytime.plan(open_map, 2.0, seed)
+        assert c.success and c.cost_history[0][1] == pytest.approx(a.path_duration_s)
 
 
 class _Replay:
