@@ -106,17 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     import onnxruntime  # noqa: F401  (imported before torch could be)
 
     from benchmarks.profile_ditree import _variant
-    from benchmarks.tune_baselines import _parse_value, reporting_only
-    from ditree_envs.scenarios import read_scenario_file, scenario_split
+    from benchmarks.tune_baselines import _parse_value, tuning_scenarios
 
-    scenarios = [] if args.no_builtin else list(scenario_split("validation", args.robot))
-    for f in args.scenario_file:
-        scenarios += read_scenario_file(f)
-    if not scenarios:
-        p.error("no scenarios: drop --no-builtin or give --scenario-file")
-    why = reporting_only(scenarios, args.robot)
-    if why:
-        p.error(why)
+    try:
+        scenarios = tuning_scenarios(args.robot, args.scenario_file, builtin=not args.no_builtin)
+    except ValueError as exc:
+        p.error(str(exc))
     try:
         variants = dict(_variant(v, _parse_value) for v in args.variant)
     except ValueError as exc:

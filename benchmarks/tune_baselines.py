@@ -99,6 +99,21 @@ def reporting_only(chosen: list[Scenario], robot: str) -> str | None:
     return None
 
 
+def tuning_scenarios(robot: str, scenario_files=(), builtin: bool = True) -> list[Scenario]:
+    """The robot's validation scenarios (unless ``builtin`` is False) plus those of
+    ``scenario_files``; raises ValueError when there are none, or when any of them is on a test
+    map or from an OOD suite (:func:`reporting_only`)."""
+    chosen = list(scenario_split("validation", robot)) if builtin else []
+    for f in scenario_files:
+        chosen += read_scenario_file(f)
+    if not chosen:
+        raise ValueError("no scenarios: keep the validation scenarios or give --scenario-file")
+    why = reporting_only(chosen, robot)
+    if why:
+        raise ValueError(why)
+    return chosen
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("planner")
