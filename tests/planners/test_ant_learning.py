@@ -219,6 +219,27 @@ def test_shipped_ant_checkpoint_plans_on_an_open_map():
     assert v.valid and "maze-world replay: no wall contact" in v.message, v.message
 
 
+def test_ditree_sst_improves_the_ants_first_path_and_paths_validate():
+    """The anytime planner on the ant (MuJoCo propagation, kept prefixes, no top speed for the
+    cost-to-go bound): a validated path, a cost history whose last entry is the returned path's
+    duration or worse, and shortcut attempts."""
+    from benchmarks.validate import validate_solution
+    from planners.base import make_planner
+    from planners.learning.sampler import default_checkpoint
+
+    try:
+        default_checkpoint("ant")
+    except CheckpointError:
+        pytest.skip("no shipped ant checkpoint in this checkout")
+    problem = _open_ant_problem()
+    res = make_planner("ditree-sst").plan(problem, budget_s=8.0, seed=1)
+    assert res.success and res.cost_metric == "duration_s"
+    assert validate_solution(problem, res.actions, res.states).valid
+    costs = [c for _, c in res.cost_history]
+    assert costs == sorted(costs, reverse=True) and res.path_duration_s <= costs[-1] + 1e-9
+    assert res.extra["shortcut_batches"] > 0
+
+
 def test_shipping_halves_a_large_checkpoint(ant_trained, tmp_path):
     from planners.learning.train import ship_checkpoint
 
