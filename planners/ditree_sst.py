@@ -46,7 +46,7 @@ from .checks import Ranges
 from .ditree import DiTree, DiTreeConfig
 from .nn import NearestNeighbors
 from .samplers import MixtureSampler, UniformSampler
-from .sst import SSTBackbone
+from .sst import SSTBackbone, check_cost
 from .tree import RRTBackbone
 
 
@@ -91,7 +91,6 @@ class DiTreeSSTConfig(DiTreeConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        from .sst import check_cost
         check_cost(self)
 
 
@@ -166,9 +165,8 @@ class DiTreeSSTBackbone(SSTBackbone):
             self.rep.append(int(i))
 
     def path_cost(self, states: np.ndarray, actions: np.ndarray) -> float:
-        if self.cost_metric == "duration_s":
-            return len(actions) * self.problem.dt
-        return self.problem.path_length(states)
+        """The cost of a whole path, by the tree's own :meth:`edge_cost`."""
+        return float(self.edge_cost(np.asarray(len(actions)), self.problem.path_length(states)))
 
     def improve(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
                 deadline: Deadline):

@@ -74,6 +74,10 @@ class SSTConfig(BackboneConfig):
                                 "pruning_radius": (0.0, None), "min_steps": (0, None),
                                 "max_steps": (0, None)}
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_cost(self)
+
 
 def check_cost(cfg) -> None:
     if cfg.cost not in COST_METRICS:
@@ -90,7 +94,6 @@ class SSTBackbone(RRTBackbone):
 
     def __init__(self, cfg, sampler: ActionSampler | None = None,
                  implementation: str = "ditree SST (numpy)"):
-        check_cost(cfg)
         if sampler is None:
             sampler = UniformSampler(cfg.max_steps, cfg.max_steps, cfg.min_steps)
         super().__init__(sampler, cfg, implementation=implementation)
@@ -206,7 +209,6 @@ class SST:
         if self.cfg.implementation not in ("auto", "ditree"):
             raise ValueError(f"implementation must be 'auto' or 'ditree', got {self.cfg.implementation!r}")
         check_durations(self.cfg)
-        check_cost(self.cfg)
         if self.cfg.keep_valid_prefix:
             raise ValueError("SST keeps no partial edges; keep_valid_prefix must be False")
 
