@@ -250,6 +250,11 @@ def cmd_run(args) -> int:
             import ray  # noqa: F401
         except ImportError:
             raise UsageError("--backend ray needs ray: pip install 'ditree[ray]'") from None
+        from .ray_backend import RayBackendError, check_address
+        try:
+            check_address(args.address)
+        except RayBackendError as exc:
+            raise UsageError(str(exc)) from None
     plugins = tuple(str(Path(p).resolve()) if p.endswith(".py") else p for p in _split(args.plugin))
     try:
         load_plugins(plugins)
@@ -294,10 +299,11 @@ def cmd_run(args) -> int:
     n = len(usable) * len(scenarios) * args.trials
     print(f"ditree-bench: {args.robot}, planners {', '.join(usable)}, {len(scenarios)} scenario(s), "
           f"{args.trials} trial(s) each ({n} in all), {args.time_limit:g} s per trial, "
-          f"{args.workers} worker(s), {args.backend} backend -> {out}", file=sys.stderr)
+          f"{_where(args)} -> {out}", file=sys.stderr)
+    from .ray_backend import RayBackendError
     try:
         counts = run_benchmark(cfg, progress=not args.no_progress)
-    except StoreError as exc:
+    except (StoreError, RayBackendError) as exc:
         raise UsageError(str(exc)) from None
     if counts.get("invalid"):
         print(f"WARNING: {counts['invalid']} returned solution(s) failed validation (see the report)",
@@ -306,6 +312,12 @@ def cmd_run(args) -> int:
         from .report import write_report
         write_report(out, reference=args.reference)
     return 0
+
+
+def _where(args) -> str:
+    if args.backend == "ray" and args.address:
+        return f"the Ray cluster at {args.address}"
+    return f"{args.workers} worker(s), {args.backend} backend"
 
 
 def cmd_report(args) -> int:
