@@ -69,8 +69,15 @@ STATUS_MEANINGS = {
 #: At most this many per-trial thumbnails per planner on the HTML page.
 MAX_THUMBNAILS = 400
 BUDGETS_S = (1.0, 5.0, 10.0, 30.0, 60.0, 120.0)
-ROBOT_TITLES = {"car": "CarMaze", "ant": "AntMaze"}
 Z95 = 1.959963984540054
+
+
+def robot_title(robot: str) -> str:
+    """A robot's title in the report: its env id prefix from the registry ("CarMaze"), else its name."""
+    from ditree_envs.robots import find_robot
+
+    spec = find_robot(robot)
+    return spec.env_prefix if spec is not None else robot
 N_BOOTSTRAP = 2000
 
 
@@ -344,7 +351,7 @@ def _ordered(values: Sequence[str], preferred: Sequence[str] = ()) -> list[str]:
 
 def _robot_sections(robot: str, trials: pd.DataFrame, reference: str, figures: dict[str, bytes],
                     plots_dir: Path | None, planner_order: Sequence[str] = ()) -> list[Section]:
-    title = ROBOT_TITLES.get(robot, robot)
+    title = robot_title(robot)
     planners = _ordered(trials["planner"].tolist(), planner_order)
     scenarios = _ordered(trials["scenario"].tolist(), TEST_ORDER + VALIDATION_ORDER)
     empty = trials.iloc[:0]
@@ -584,7 +591,9 @@ def build_report(out_dir: str | Path, reference: str = "rrt") -> Report:
         raise ValueError(f"{out_dir / 'results.csv'} has no finished trials yet")
     figures: dict[str, bytes] = {}
     sections: list[Section] = []
-    robots = _ordered(trials["robot"].tolist(), ["car", "ant"])
+    from ditree_envs.robots import robot_names
+
+    robots = _ordered(trials["robot"].tolist(), robot_names())
     # planners in the order the runs named them, then the paper's order, then as they appear
     order = [p for run in read_sidecar(out_dir).get("runs", [])
              for p in (run.get("config") or {}).get("planners", [])]

@@ -25,7 +25,6 @@ batch has.
 from __future__ import annotations
 
 import csv
-import importlib
 import os
 import shutil
 import tempfile
@@ -54,8 +53,6 @@ MIN_POCKET = 4
 MAX_TUNNEL = 4
 #: The free region must cover at least this share of the interior, or the density is an error.
 MIN_REGION_SHARE = 0.25
-#: Robot name -> (module, attribute) of its robot model; imported on first use (the ant loads MuJoCo).
-ROBOTS = {"car": ("ditree_envs.car.robot", "CAR"), "ant": ("ditree_envs.ant.robot", "ANT")}
 SCENARIO_COLUMNS = ["scenario_name", "maze_name", "start_row", "start_col", "start_deg", "goal_row",
                     "goal_col"]
 _FIT_HEADINGS = np.arange(0.0, 360.0, 45.0)
@@ -443,11 +440,15 @@ def generate_map(family: str, seed: int, index: int = 0, size: tuple[int, int] |
 
 # --- scenarios ----------------------------------------------------------------------------
 def get_robot(robot: str):
-    """The robot model named ``robot`` (``"car"`` or ``"ant"``), imported on first use."""
-    if robot not in ROBOTS:
-        raise GenerationError(f"unknown robot {robot!r}; robots: {', '.join(ROBOTS)}")
-    module, attr = ROBOTS[robot]
-    return getattr(importlib.import_module(module), attr)
+    """The robot model of a registered robot (:mod:`ditree_envs.robots`), imported on first use
+    (the ant loads MuJoCo)."""
+    from .robots import UnknownRobotError
+    from .robots import get_robot as registered
+
+    try:
+        return registered(robot).make_robot()
+    except UnknownRobotError as exc:
+        raise GenerationError(str(exc)) from None
 
 
 def fitting_cells(maze: Maze, robot) -> np.ndarray:
@@ -602,7 +603,7 @@ class ProceduralProblems:
     """Draws a new map and a scenario on it from an env's ``np_random`` at each reset.
 
     Args:
-        robot: ``"car"`` or ``"ant"``: whose footprint the start and goal must fit.
+        robot: a registered robot (``"car"``, ``"ant"``, ...): whose footprint the start and goal must fit.
         families: the families a reset draws from, uniformly, when ``options`` names none.
         sides: (smallest, largest) side in cells drawn when ``options`` gives no size; the
             largest also bounds any size an option asks for (the observation space covers it).

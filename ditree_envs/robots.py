@@ -8,7 +8,7 @@ step OMPL calls per state, each planner's defaults for it, the checkpoint shippe
 ``ditree-dataset`` makes expert data for it. :func:`register_robot` adds one (its Gymnasium ids
 included); :func:`get_robot` looks one up, and an unknown name lists the registered ones.
 
-The built-in robots (car, ant) are entries of :data:`BUILTIN`: the module that defines each one's
+The built-in robots (car, ant, point) are entries of :data:`BUILTIN`: the module that defines each one's
 spec, imported the first time the registry is asked for robots. A planner only ever sees
 ``get_robot(problem.robot.name)``, never ``ditree_envs.car`` or ``ditree_envs.ant``, so a robot of
 your own needs no planner edit (docs/robots.md, "The robot registry").
@@ -23,7 +23,8 @@ from functools import cached_property
 from typing import Any
 
 #: name -> module whose import registers the built-in robot (MuJoCo-free: specs are data)
-BUILTIN = {"car": "ditree_envs.car.spec", "ant": "ditree_envs.ant.spec"}
+BUILTIN = {"car": "ditree_envs.car.spec", "ant": "ditree_envs.ant.spec",
+           "point": "ditree_envs.point.spec"}
 
 _REGISTRY: dict[str, RobotSpec] = {}
 
@@ -81,6 +82,9 @@ class RobotSpec:
         max_episode_steps: the ids' time limit in steps.
         scenarios: the built-in scenario names that get an id each.
         train_map: the map of ``<prefix>-Train-v0`` (None: no such id).
+        scenario_tables: whose built-in scenario tables (``assets/scenarios/<split>_scenarios_<name>.csv``)
+            the robot's scenarios come from; None: its own name. A robot on the car's 1 m cells
+            can plan on the car's tables (the point does).
         extra: the pip extra with the robot's optional dependencies (for error messages).
         features: what the learned policy sees: the fields of
             :class:`planners.learning.features.RobotFeatures` (``obs`` a ``"module:function"``
@@ -106,6 +110,7 @@ class RobotSpec:
     max_episode_steps: int = 1000
     scenarios: tuple[str, ...] = ()
     train_map: str | None = None
+    scenario_tables: str | None = None
     extra: str | None = None
     features: dict[str, Any] = field(default_factory=dict)
     footprint: tuple[tuple[float, float], ...] = ()

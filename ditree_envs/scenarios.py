@@ -155,10 +155,17 @@ def _builtin(robot: str) -> dict[str, Scenario]:
 
 
 def scenarios(robot: str = "car") -> dict[str, Scenario]:
-    """All built-in scenarios for ``robot`` ("car" or "ant"), keyed by short name."""
-    if robot not in ("car", "ant"):
-        raise ValueError(f"unknown robot {robot!r}; choose 'car' or 'ant'")
-    return _builtin(robot)
+    """All built-in scenarios for ``robot`` (a registered robot: ``"car"``, ``"ant"``, ``"point"``),
+    keyed by short name. A robot plans on the tables its registry entry names
+    (:attr:`~ditree_envs.robots.RobotSpec.scenario_tables`, by default its own)."""
+    from .robots import get_robot  # the registry imports the robots' specs, which import this module
+
+    spec = get_robot(robot)  # an unknown name lists the registered robots
+    table = spec.scenario_tables or spec.name
+    if not (_scenario_dir() / f"test_scenarios_{table}.csv").is_file():
+        raise ValueError(f"robot {robot!r} has no built-in scenario tables "
+                         f"(assets/scenarios/test_scenarios_{table}.csv); use a scenario file")
+    return _builtin(table)
 
 
 def get_scenario(name: str, robot: str = "car") -> Scenario:

@@ -566,9 +566,25 @@ def generate(maze: Maze, n_episodes: int, seed: int, config: CarExpertConfig | N
         ValueError: ``n_episodes``, ``max_steps`` or ``batch_size`` below 1.
         RuntimeError: too many drops (more than ``max_attempts`` attempts needed).
     """
+    config = config or CarExpertConfig()
+
+    def drop_key(ep: CarEpisode) -> str:
+        return f"{ep.status}/{'aligned' if ep.plan.aligned_start else 'random-heading'}"
+
+    yield from generate_episodes(maze, n_episodes, seed, plan_episode, rollout, config, max_steps,
+                                 batch_size, max_attempts, report, progress, drop_key)
+
+
+def generate_episodes(maze: Maze, n_episodes: int, seed: int, plan: Callable, simulate: Callable,
+                      config, max_steps: int, batch_size: int, max_attempts: int | None,
+                      report: GenerationReport | None, progress: Callable[[str], None] | None,
+                      drop_key: Callable | None = None) -> Iterator[list]:
+    """The attempt loop every expert shares (see :func:`generate`): ``plan(maze, config, seed,
+    attempt, max_steps, free, near_wall)`` draws one attempt, ``simulate(maze, plans, max_steps,
+    min_clearance, on_finish)`` runs a batch of them in lock-step and returns episodes with a
+    ``status``; ``drop_key(episode)`` names a drop for ``report.dropped_by_start``."""
     if n_episodes < 1 or max_steps < 1 or batch_size < 1:
         raise ValueError("n_episodes, max_steps and batch_size must all be >= 1")
-    config = config or CarExpertConfig()
     report = report if report is not None else GenerationReport()
     max_attempts = 3 * n_episodes + 100 if max_attempts is None else max_attempts
     free = maze.free_cells()
@@ -581,10 +597,10 @@ def generate(maze: Maze, n_episodes: int, seed: int, config: CarExpertConfig | N
         need = n_episodes - report.kept
         # ask for a few more than needed so the last batch is rarely short
         n = min(batch_size, max_attempts - attempt, need + max(2, need // 20))
-        plans = [plan_episode(maze, config, seed, attempt + i, max_steps, free, near) for i in range(n)]
+        plans = [plan(maze, config, seed, attempt + i, max_steps, free, near) for i in range(n)]
         attempt += n
-        episodes = rollout(maze, plans, max_steps, config.min_clearance,
-                           None if progress is None else (lambda _b, status: progress(status)))
+        episodes = simulate(maze, plans, max_steps, config.min_clearance,
+                            None if progress is None else (lambda _b, status: progress(status)))
         kept = []
         for ep in episodes:
             if report.kept + len(kept) == n_episodes:
@@ -594,8 +610,8 @@ def generate(maze: Maze, n_episodes: int, seed: int, config: CarExpertConfig | N
                 kept.append(ep)
             else:
                 report.dropped[ep.status] += 1
-                start = "aligned" if ep.plan.aligned_start else "random-heading"
-                report.dropped_by_start[f"{ep.status}/{start}"] += 1
+                if drop_key is not None:
+                    report.dropped_by_start[drop_key(ep)] += 1
         report.kept += len(kept)
         report.steps += sum(ep.steps for ep in kept)
         if kept:

@@ -26,7 +26,6 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..maze import MapError, Maze
-from ..registration import CAR_MAX_STEPS
 from ..robots import get_robot, resolve, robot_names
 from ..scenarios import TRAIN_MAP
 
@@ -63,11 +62,9 @@ def _add_generation_args(p: argparse.ArgumentParser, robot: str, default_map: st
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _load_map(name: str) -> Maze:
-    from ..car.robot import CAR
-
+def _load_map(name: str, cell_size: float = 1.0) -> Maze:
     try:
-        return Maze.load(name, cell_size=CAR.cell_size, name=Path(name).stem)
+        return Maze.load(name, cell_size=cell_size, name=Path(name).stem)
     except MapError as exc:
         from ..maze import builtin_map_names
 
@@ -77,17 +74,90 @@ def _load_map(name: str) -> Maze:
 
 def run_car(args: argparse.Namespace) -> int:
     """``ditree-dataset car``: the car spec's expert hook."""
+    from . import dataset as ds
+    from .car_expert import CarExpertConfig, generate, plan_episode
+    from .stats import DatasetStats, write_report
+
+    def summarize(collected, maze, folder, dataset_id, report):
+        stats = DatasetStats.from_episodes(collected, maze)
+        write_report(stats, maze, folder / "stats", dataset_id, report)
+        return (lambda rep: stats.summary(dataset_id, rep)), lambda d: write_report(stats, maze, d,
+                                                                                      dataset_id, report)
+
+    return write_expert_dataset(
+        args, "car", CarExpertConfig(), plan_episode, generate, ds.car_episode_buffer,
+        ds.car_episode_metadata, summarize, generator="ditree_envs.experts.car_expert",
+        algorithm_name="ditree car expert: grid Dijkstra + pure pursuit",
+        description=("expert CarMaze episodes on {map}, seed {seed}: grid shortest path, rounded and "
+                     "offset reference, pure pursuit with a curvature speed profile and OU action noise "
+                     "(ditree_envs/experts)."))
+
+
+def run_point(args: argparse.Namespace) -> int:
+    """``ditree-dataset point``: the point spec's expert hook."""
+    from . import dataset as ds
+    from .point_expert import PointExpertConfig, generate, plan_episode
+
+    def summarize(collected, maze, folder, dataset_id, report):
+        def text(rep: dict) -> str:
+            return point_summary(collected, maze, dataset_id, rep)
+
+        def write(d: Path) -> None:
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "stats.txt").write_text(text(report))
+        write(folder / "stats")
+        return text, write
+
+    return write_expert_dataset(
+        args, "point", PointExpertConfig(), plan_episode, generate, ds.point_episode_buffer,
+        ds.point_episode_metadata, summarize, generator="ditree_envs.experts.point_expert",
+        algorithm_name="ditree point expert: grid Dijkstra + velocity tracking",
+        description=("expert PointMaze episodes on {map}, seed {seed}: grid shortest path, rounded and "
+                     "offset reference, a carrot velocity set-point with a curvature speed profile, "
+                     "a velocity loop and OU force noise (ditree_envs/experts/point_expert.py)."))
+
+
+def point_summary(collected, maze: Maze, dataset_id: str, report: dict) -> str:
+    """A plain-text report of point episodes ``(states[T+1, 4], actions[T, 2])``."""
+    import numpy as np
+
+    from ..point.robot import POINT
+
+    lengths = np.array([len(a) for _, a in collected])
+    speed = np.concatenate([np.hypot(s[:, 2], s[:, 3]) for s, _ in collected])
+    travelled = np.array([np.hypot(*np.diff(s[:, :2], axis=0).T).sum() for s, _ in collected])
+    clear = np.array([POINT.clearance(maze, s).min() for s, _ in collected])
+    force = np.concatenate([np.abs(a).ravel() for _, a in collected])
+    return (f"{dataset_id}: {len(lengths)} episodes, {int(lengths.sum())} steps on {maze.name}\n"
+            f"  steps per episode: median {np.median(lengths):.0f}, 5-95 % {np.percentile(lengths, 5):.0f}-"
+            f"{np.percentile(lengths, 95):.0f}\n"
+            f"  travelled: median {np.median(travelled):.1f} m, total {travelled.sum():.0f} m\n"
+            f"  speed: median {np.median(speed):.2f} m/s, 95 % {np.percentile(speed, 95):.2f} m/s\n"
+            f"  |force|: median {np.median(force):.2f}, at the limit {np.mean(force >= 0.999) * 100:.1f} %\n"
+            f"  min clearance per episode: median {np.median(clear):.3f} m, worst {clear.min():.3f} m\n"
+            f"  attempts {report['attempts']}, dropped {dict(report['dropped'])}\n")
+
+
+def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_episode, generate, buffer,
+                         metadata, summarize, *, generator: str, algorithm_name: str,
+                         description: str) -> int:
+    """What ``ditree-dataset <robot>`` does for an expert that simulates batches of episodes on a
+    map: check the arguments, generate, write the Minari dataset atomically, report.
+    ``summarize(collected, maze, folder, dataset_id, report) -> (text(report), write_to(dir))``
+    writes the statistics into the dataset's folder and returns how to print and copy them;
+    ``description`` is formatted with ``episodes``, ``map`` and ``seed``."""
     from tqdm import tqdm
 
     from . import dataset as ds
-    from .car_expert import CarExpertConfig, GenerationReport, generate, plan_episode
-    from .stats import DatasetStats, write_report
+    from .car_expert import GenerationReport
 
-    if args.max_steps > CAR_MAX_STEPS:
-        raise CliError(f"--max-steps {args.max_steps} exceeds the env's time limit of {CAR_MAX_STEPS} steps")
-    maze = _load_map(args.map)
+    spec = get_robot(robot)
+    if args.max_steps > spec.max_episode_steps:
+        raise CliError(f"--max-steps {args.max_steps} exceeds the env's time limit of "
+                       f"{spec.max_episode_steps} steps")
+    maze = _load_map(args.map, spec.make_robot().cell_size)
     map_name = args.map if Path(args.map).suffix == "" else str(Path(args.map).resolve())
-    dataset_id = args.dataset_id or ds.default_car_dataset_id(map_name)
+    dataset_id = args.dataset_id or ds.default_dataset_id(robot, map_name)
     try:
         ds.validate_dataset_id(dataset_id)
     except ds.DatasetError as exc:
@@ -95,17 +165,14 @@ def run_car(args: argparse.Namespace) -> int:
     final = ds.datasets_root() / dataset_id
     if final.exists() and not args.force:
         raise CliError(f"dataset {dataset_id!r} already exists at {final}; pass --force to overwrite it")
-
-    config = CarExpertConfig()
     try:  # a map without start/goal pairs far enough apart fails here, before anything runs
         plan_episode(maze, config, args.seed, 0, args.max_steps)
     except MapError as exc:
         raise CliError(str(exc)) from None
     report = GenerationReport()
     bar = tqdm(total=args.episodes, unit="ep", disable=args.no_progress, dynamic_ncols=True,
-               desc="car expert")
+               desc=f"{robot} expert")
     collected: list = []   # (states, actions) for the statistics
-
     drops = {"n": 0}
 
     def progress(status: str) -> None:
@@ -123,39 +190,33 @@ def run_car(args: argparse.Namespace) -> int:
             yield batch
 
     t0 = time.perf_counter()
-    stats_holder: dict = {}
+    held: dict = {}
 
     def extra() -> dict:
-        stats_holder["report"] = {**report.as_dict(), "wall_time_s": time.perf_counter() - t0}
-        return {"generator": "ditree_envs.experts.car_expert", "robot": "car", "map_name": map_name,
+        held["report"] = {**report.as_dict(), "wall_time_s": time.perf_counter() - t0}
+        return {"generator": generator, "robot": robot, "map_name": map_name,
                 "seed": args.seed, "episodes": args.episodes, "max_steps": args.max_steps,
-                "batch_size": args.batch_size, "config": asdict(config), "report": stats_holder["report"]}
+                "batch_size": args.batch_size, "config": asdict(config), "report": held["report"]}
 
     def finalize(folder: Path) -> None:
-        stats = DatasetStats.from_episodes(collected, maze)
-        stats_holder["stats"] = stats
-        write_report(stats, maze, folder / "stats", dataset_id, stats_holder["report"])
+        held["text"], held["write"] = summarize(collected, maze, folder, dataset_id, held["report"])
 
     try:
         path = ds.write_dataset(
-            dataset_id, ds.car_batches(episodes(), maze, map_name), ds.car_env_spec(map_name),
-            force=args.force, algorithm_name="ditree car expert: grid Dijkstra + pure pursuit",
-            description=(f"{args.episodes} expert CarMaze episodes on {map_name}, seed {args.seed}: "
-                         "grid shortest path, rounded and offset reference, pure pursuit with a "
-                         "curvature speed profile and OU action noise (ditree_envs/experts)."),
+            dataset_id, ds.episode_batches_to_buffers(episodes(), maze, map_name, buffer, metadata),
+            ds.env_spec(spec.env_prefix, map_name), force=args.force, algorithm_name=algorithm_name,
+            description=f"{args.episodes} " + description.format(map=map_name, seed=args.seed),
             extra_metadata=extra, finalize=finalize)
     except (ds.DatasetError, RuntimeError) as exc:
         raise CliError(str(exc)) from None
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    stats = stats_holder["stats"]
-    rep = stats_holder["report"]
-    rep["wall_time_s"] = wall
-    text = stats.summary(dataset_id, rep)
+    held["report"]["wall_time_s"] = wall
+    text = held["text"](held["report"])
     (path / "stats" / "stats.txt").write_text(text)
     if args.stats_dir is not None:
-        write_report(stats, maze, args.stats_dir, dataset_id, rep)
+        held["write"](args.stats_dir)
     print(text, end="")
     print(f"wrote {dataset_id} to {path} in {wall:.1f} s; statistics in {path / 'stats'}")
     return 0

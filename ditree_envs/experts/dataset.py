@@ -111,8 +111,10 @@ def car_env_spec(map_name: str) -> gym.envs.registration.EnvSpec:
 
 
 # --- episodes --------------------------------------------------------------------------------
-def car_episode_buffer(ep: CarEpisode, maze: Maze, index: int):
-    """The Minari :class:`EpisodeBuffer` of one car episode (observations as CarMazeEnv gives them)."""
+def episode_buffer(ep, observations: dict, options: dict, index: int):
+    """The Minari :class:`EpisodeBuffer` of one successful expert episode (``ep.states``,
+    ``ep.actions``, ``ep.goal``, ``ep.plan.seed``) with the env's ``observations``: reward +1 and
+    termination at the last step, the env's infos, and the reset ``options``."""
     from minari.data_collector import EpisodeBuffer
 
     s = ep.states
@@ -124,14 +126,42 @@ def car_episode_buffer(ep: CarEpisode, maze: Maze, index: int):
     rewards[-1] = 1.0
     terminations = np.zeros(T, dtype=bool)
     terminations[-1] = True
-    obs = {"state": s.copy(), "goal": CAR.relative_goal(s, ep.goal),
-           "local_map": CAR.local_map(maze, s).astype(np.float32)}
     infos = {"success": success, "collision": np.zeros(T + 1, dtype=bool), "distance_to_goal": dist}
-    options = {"start_cell": np.array(ep.plan.start_cell), "goal_cell": np.array(ep.plan.goal_cell),
-               "start_heading_deg": float(ep.plan.heading_deg)}
-    return EpisodeBuffer(id=index, seed=ep.plan.seed, options=options, observations=obs,
+    return EpisodeBuffer(id=index, seed=ep.plan.seed, options=options, observations=observations,
                          actions=ep.actions.astype(np.float32), rewards=rewards,
                          terminations=terminations, truncations=np.zeros(T, dtype=bool), infos=infos)
+
+
+def car_episode_buffer(ep: CarEpisode, maze: Maze, index: int):
+    """The Minari :class:`EpisodeBuffer` of one car episode (observations as CarMazeEnv gives them)."""
+    s = ep.states
+    obs = {"state": s.copy(), "goal": CAR.relative_goal(s, ep.goal),
+           "local_map": CAR.local_map(maze, s).astype(np.float32)}
+    options = {"start_cell": np.array(ep.plan.start_cell), "goal_cell": np.array(ep.plan.goal_cell),
+               "start_heading_deg": float(ep.plan.heading_deg)}
+    return episode_buffer(ep, obs, options, index)
+
+
+def point_episode_buffer(ep, maze: Maze, index: int):
+    """The Minari :class:`EpisodeBuffer` of one point episode (gymnasium-robotics' goal-env layout
+    plus the local map, as :class:`~ditree_envs.point.env.PointMazeEnv` gives them)."""
+    from ..point.robot import POINT
+
+    s = ep.states
+    obs = {"observation": s.copy(), "achieved_goal": s[:, :2].copy(),
+           "desired_goal": np.repeat(np.asarray(ep.goal, dtype=np.float64)[None], len(s), axis=0),
+           "local_map": POINT.local_map(maze, s).astype(np.float32)}
+    options = {"start_cell": np.array(ep.plan.start_cell), "goal_cell": np.array(ep.plan.goal_cell)}
+    return episode_buffer(ep, obs, options, index)
+
+
+def point_episode_metadata(ep, map_name: str) -> dict:
+    """Flat episode attributes of a point episode (``"expert/<name>"`` for the drawn parameters)."""
+    meta = {"map_name": map_name, "attempt": int(ep.plan.attempt),
+            "path_cells": np.asarray(ep.plan.path_cells), "min_clearance": float(ep.min_clearance),
+            "goal_xy": np.asarray(ep.goal, dtype=np.float64)}
+    meta.update({f"expert/{k}": float(v) for k, v in ep.plan.params.items()})
+    return meta
 
 
 def car_episode_metadata(ep: CarEpisode, map_name: str) -> dict:
@@ -306,10 +336,18 @@ def write_dataset(dataset_id: str, batches: Iterable[list[tuple[object, dict]]],
 def car_batches(episode_batches: Iterable[list[CarEpisode]], maze: Maze,
                 map_name: str) -> Iterator[list[tuple[object, dict]]]:
     """Turn batches of car episodes into ``(EpisodeBuffer, metadata)`` batches, numbering from 0."""
+    return episode_batches_to_buffers(episode_batches, maze, map_name, car_episode_buffer,
+                                      car_episode_metadata)
+
+
+def episode_batches_to_buffers(episode_batches: Iterable[list], maze: Maze, map_name: str,
+                               buffer: Callable, metadata: Callable) -> Iterator[list[tuple[object, dict]]]:
+    """Batches of episodes -> batches of ``(buffer(ep, maze, index), metadata(ep, map_name))``,
+    numbering the episodes from 0."""
     index = 0
     for batch in episode_batches:
         out = []
         for ep in batch:
-            out.append((car_episode_buffer(ep, maze, index), car_episode_metadata(ep, map_name)))
+            out.append((buffer(ep, maze, index), metadata(ep, map_name)))
             index += 1
         yield out

@@ -4,7 +4,8 @@ Each episode holds the robot's states ``state[T+1, n]``, the goal relative to th
 ``goal[T+1, 2]`` (the car's frame for the car, world-aligned for the ant), ``local_map[T+1, N, N]``
 and ``actions[T, m]``. Two dataset layouts are read: the car's (observations ``state``, ``goal``,
 ``local_map``) and the goal-env layout of the ant (``observation``, ``achieved_goal``,
-``desired_goal``, ``local_map``: the state is ``achieved_goal`` followed by ``observation``).
+``desired_goal``, ``local_map``: the state is ``achieved_goal`` followed by ``observation``, or
+``observation`` alone where it already holds the whole state, as gymnasium-robotics' PointMaze's does).
 For a robot whose policy works in its yaw frame (the ant, :mod:`planners.learning.features`) the
 map and the relative goal are recomputed from the states on the dataset's map (its ditree
 metadata's ``map_name``), exactly as the sampler computes them at planning time. Every step ``t = 0 .. T-1``
@@ -61,7 +62,9 @@ def _episode_arrays(obs: dict, dataset_id: str, features: RobotFeatures,
         _check_state_dim(state, dataset_id, features)
         return state, np.asarray(obs["goal"]), np.asarray(obs["local_map"])
     if all(k in obs for k in ("observation", "achieved_goal", "desired_goal")):
-        state = np.concatenate([np.asarray(obs["achieved_goal"]), np.asarray(obs["observation"])], axis=-1)
+        state = np.asarray(obs["observation"])
+        if state.shape[-1] != features.state_dim:  # the ant's: the position is not repeated
+            state = np.concatenate([np.asarray(obs["achieved_goal"]), state], axis=-1)
         _check_state_dim(state, dataset_id, features)
         body = features.robot_object()
         goal = np.asarray(obs["desired_goal"])
@@ -70,7 +73,8 @@ def _episode_arrays(obs: dict, dataset_id: str, features: RobotFeatures,
             return state, rel, local_map
         return state, body.relative_goal(state, goal), np.asarray(obs["local_map"])
     raise KeyError(f"dataset {dataset_id!r}: observations need 'state', 'goal', 'local_map' (car) or "
-                   f"'observation', 'achieved_goal', 'desired_goal', 'local_map' (ant); have {list(obs)}")
+                   f"'observation', 'achieved_goal', 'desired_goal', 'local_map' (ant, point); "
+                   f"have {list(obs)}")
 
 
 def load_minari_episodes(dataset_id: str, robot: str = "car") -> list[Episode]:
