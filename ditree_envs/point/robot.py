@@ -15,8 +15,10 @@ with ``u`` clipped to [-1, 1]. ``tests/ditree_envs/test_point.py`` checks this a
 stepping gymnasium-robotics' own env (agreement to 1e-12 over hundreds of steps), so a path
 planned with :meth:`PointRobot.propagate` replays in the env. The ball's contact with the floor
 is frictionless (``condim=1``) along z, which is no degree of freedom, so it adds no force in the
-plane; contacts with walls are not modelled: the collision test (the ball's disc against the
-grid) ends any path before one.
+plane. Contacts with walls are not modelled: the collision test ends any path before one. Its
+disc is the ball's radius plus MuJoCo's contact margin (point.xml's 0.002 m), because MuJoCo
+starts pushing a geom away once it is within the margin of another: a path the check accepts
+never comes close enough to a wall for MuJoCo to add a contact force, so it replays exactly.
 
 Walls are 1 m cells (gymnasium-robotics' ``maze_size_scaling`` for PointMaze), the same cells as
 the car's, so the point plans on the car's scenario tables. The local map is world-aligned (the
@@ -41,6 +43,8 @@ STATE_DIM = 4
 ACTION_DIM = 2
 DT = 0.01               # s, point.xml's timestep (frame skip 1)
 BALL_RADIUS = 0.1       # m, point.xml's particle_geom
+CONTACT_MARGIN = 0.002  # m, point.xml's geom margin: MuJoCo's contacts act from this distance
+COLLISION_RADIUS = BALL_RADIUS + CONTACT_MARGIN  # m, the disc the collision test checks
 DENSITY = 1000.0        # kg/m^3, point.xml's default
 MASS = 4.0 / 3.0 * math.pi * BALL_RADIUS ** 3 * DENSITY  # kg; MuJoCo's inertiafromgeom
 DAMPING = 1.0           # N s/m, point.xml's joint default
@@ -95,7 +99,7 @@ def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=64)
 def _checker(maze: Maze) -> DiscChecker:
-    return DiscChecker(maze, BALL_RADIUS)
+    return DiscChecker(maze, COLLISION_RADIUS)
 
 
 @lru_cache(maxsize=64)
@@ -116,6 +120,7 @@ class PointRobot:
     local_map_size = LOCAL_MAP_SIZE
     cell_size = CELL_SIZE
     radius = BALL_RADIUS
+    collision_radius = COLLISION_RADIUS
     #: Upper bound of the speed [m/s] (admissible cost-to-go bounds for duration costs).
     max_speed = float(math.hypot(V_STEP_MAX, V_STEP_MAX))
 

@@ -46,7 +46,7 @@ SPEC = register_robot(RobotSpec(
                   obs="ditree_envs.point.spec:policy_obs",
                   model=dict(horizon=32, action_dim=2, map_size=20),
                   execute_steps=8, val_max_steps=3000, mirror_p=0.0),
-    footprint=((0.0, 0.1),),  # = robot.BALL_RADIUS (test checks)
+    footprint=((0.0, 0.102),),  # = robot.COLLISION_RADIUS: ball + MuJoCo's contact margin (test checks)
     scalar_hooks="ditree_envs.point.robot:scalar_hooks",
     planner_defaults=PLANNER_DEFAULTS,
     checkpoint="pointmaze.pt",

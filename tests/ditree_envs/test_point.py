@@ -10,7 +10,7 @@ pytest.importorskip("gymnasium_robotics")
 
 import ditree_envs  # noqa: E402,F401
 from ditree_envs.maze import Maze  # noqa: E402
-from ditree_envs.point.robot import BALL_RADIUS, MASS, POINT, V_CLIP, step_scalar  # noqa: E402
+from ditree_envs.point.robot import BALL_RADIUS, COLLISION_RADIUS, MASS, POINT, V_CLIP, step_scalar  # noqa: E402
 from ditree_envs.robots import get_robot  # noqa: E402
 
 OPEN = [[1] * 9] + [[1] + [0] * 7 + [1] for _ in range(7)] + [[1] * 9]
@@ -29,10 +29,13 @@ def test_model_constants_are_point_xml_s():
     env = _inner_env(OPEN)
     m = env.point_env.model
     assert m.body_mass[1] == pytest.approx(MASS, rel=1e-12)
-    assert m.geom_size[m.geom("particle_geom").id, 0] == BALL_RADIUS
+    ball = m.geom("particle_geom").id
+    assert m.geom_size[ball, 0] == BALL_RADIUS
+    # the collision disc keeps the ball out of MuJoCo's contact margin of every wall
+    assert COLLISION_RADIUS >= BALL_RADIUS + m.geom_margin.max()
     assert np.all(m.dof_damping == 1.0) and m.opt.timestep == POINT.dt
     assert np.all(m.actuator_gear[:, 0] == 100.0)
-    assert get_robot("point").footprint == ((0.0, BALL_RADIUS),)
+    assert get_robot("point").footprint == ((0.0, pytest.approx(COLLISION_RADIUS, abs=1e-12)),)
 
 
 def test_closed_form_matches_mujoco_stepping_gymnasium_robotics_env():
