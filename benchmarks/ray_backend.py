@@ -52,13 +52,15 @@ def check_address(address: str | None, timeout_s: float = CONNECT_TIMEOUT_S) -> 
         return
     target = address
     if not address.startswith("ray://"):
-        try:
+        try:  # Ray's own resolution of the address (a private function: skipped where it moved)
             from ray._private.services import canonicalize_bootstrap_address
-            target = canonicalize_bootstrap_address(address) or ""
         except ImportError:
-            pass
-        except Exception as exc:  # noqa: BLE001  ('auto' without a running cluster, a bad address)
-            raise RayBackendError(f"--address {address}: {exc}") from None
+            canonicalize_bootstrap_address = None
+        if canonicalize_bootstrap_address is not None:
+            try:
+                target = canonicalize_bootstrap_address(address) or ""
+            except Exception as exc:  # noqa: BLE001  ('auto' without a running cluster, a bad address)
+                raise RayBackendError(f"--address {address}: {exc}") from None
     hp = _host_port(target) if target else None
     if hp is None:
         return
