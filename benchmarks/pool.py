@@ -125,6 +125,7 @@ class _TrialProcess:
         out.setdefault("prepare_s", self.prepare_s)
         if "plan_started_monotonic" in out:
             out["cold_setup_s"] = float(out["plan_started_monotonic"]) - self.t_start
+        out["spawned_monotonic"] = self.t_start  # the child's setup_marks are on this clock too
         out["trial_wall_s"] = time.monotonic() - self.t_start
         out["host"] = socket.gethostname()
         try:

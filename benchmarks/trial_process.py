@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .cost_history import history_payload
-from .trials import TrialSpec, load_plugins, make_problem
+from .trials import TrialSpec, env_class, load_plugins, make_problem
 
 
 def _jsonable(obj: Any, depth: int = 0) -> Any:
@@ -114,6 +114,7 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
     native code.
     """
     t0 = time.perf_counter()
+    marks = {"entered": time.monotonic()}  # CLOCK_MONOTONIC, as the supervisor's launch time
     _watch_lifeline(lifeline)
     _die_with_parent()
     if log_path:
@@ -127,16 +128,23 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
     try:
         load_plugins(spec.plugins)
         from planners.base import make_planner, prepare_planner
+        marks["imported"] = time.monotonic()
         if mode == "probe":
             planner = make_planner(spec.planner, **spec.params)
             conn.send({"kind": "probe", "params": planner_params(planner, spec.params),
                        "module": type(planner).__module__})
             return
+        env_class(spec.robot)  # imported here only to time it apart from building the problem
+        marks["env_imported"] = time.monotonic()
         problem = make_problem(spec.robot, spec.scenario, spec.seed)
+        marks["problem"] = time.monotonic()
         planner = make_planner(spec.planner, **spec.params)
+        marks["planner"] = time.monotonic()
         prepare_s = prepare_planner(planner, problem)
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)
+        marks["prepared"] = time.monotonic()
+        setup_cpu_s = time.process_time()  # CPU time of this process so far, interpreter start included
         setup_s = time.perf_counter() - t0
         conn.send({"kind": "started", "setup_s": setup_s, "prepare_s": prepare_s})
         stage = "plan"
@@ -149,7 +157,9 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
         stage = "result"
         payload = _result_payload(result, keep_tree=spec.plot)
         conn.send({"kind": "result", "result": payload, "plan_wall_s": plan_wall, "setup_s": setup_s,
-                   "prepare_s": prepare_s, "plan_started_monotonic": t_plan,
+                   "prepare_s": prepare_s, "plan_started_monotonic": t_plan, "setup_marks": marks,
+                   "setup_cpu_s": setup_cpu_s,
+                   "modules": sorted(m for m in sys.modules if "." not in m),
                    "peak_rss_mb": _peak_rss_mb(), "params": planner_params(planner, spec.params)})
     except BaseException as exc:  # noqa: B036  (a planner's SystemExit is a crash too)
         missing = exc.name if isinstance(exc, ImportError) else None
