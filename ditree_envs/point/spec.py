@@ -23,8 +23,8 @@ def policy_obs(states: np.ndarray) -> np.ndarray:
 #: Values of the planners' tunables left unset, for the point (docs/robots.md says how each was
 #: chosen on the validation scenarios).
 PLANNER_DEFAULTS = {
-    "rrt": {"min_steps": 10, "max_steps": 50},
-    "sst": {"min_steps": 10, "max_steps": 50, "selection_radius": 0.2, "pruning_radius": 0.1},
+    "rrt": {"min_steps": 5, "max_steps": 25},
+    "sst": {"min_steps": 10, "max_steps": 50, "selection_radius": 1.0, "pruning_radius": 0.1},
     "ditree": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False, "max_failures": 2,
                "batch_size": 16, "proposal": "policy"},
     "ditree-sst": {"selection_radius": 0.5, "pruning_radius": 0.1},
