@@ -138,3 +138,26 @@ def test_scenarios_come_from_the_car_tables_and_rrt_plans():
     assert res.success
     states = problem.propagate(problem.start[None], np.asarray(res.actions)[None])[0]
     assert problem.is_valid(states).all() and problem.goal_reached(states[-1:])[0]
+
+
+def test_shipped_policy_plans_with_ditree_and_refuses_another_robot():
+    pytest.importorskip("onnxruntime")
+    from benchmarks.trials import make_problem
+    from ditree_envs.scenarios import get_scenario
+    from planners import make_planner
+    from planners.learning.checkpoint import CheckpointError, load_checkpoint
+    from planners.learning.sampler import default_checkpoint
+
+    path = default_checkpoint("point")
+    assert path.name == "pointmaze.pt"
+    with pytest.raises(CheckpointError, match="'point'"):
+        load_checkpoint(path, robot="car")
+    problem = make_problem("point", get_scenario("ValSmall", robot="point"), seed=0)
+    solved = 0
+    for seed in range(3):
+        res = make_planner("ditree").plan(problem, 20.0, seed)
+        if res.success:
+            solved += 1
+            states = problem.propagate(problem.start[None], np.asarray(res.actions)[None])[0]
+            assert problem.is_valid(states).all() and problem.goal_reached(states[-1:])[0]
+    assert solved == 3

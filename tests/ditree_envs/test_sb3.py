@@ -38,6 +38,14 @@ def test_an_ant_env_passes_the_sb3_checker():
     _check("AntMaze-Race-v0")
 
 
+@pytest.mark.parametrize("env_id", ["PointMaze-Race-v0", "PointMaze-Train-v0", "PointMaze-v0",
+                                    "PointMaze-Procedural-v0"])
+def test_point_envs_pass_the_sb3_checker(env_id):
+    pytest.importorskip("mujoco")
+    pytest.importorskip("gymnasium_robotics")
+    _check(env_id)
+
+
 def _example():
     spec = importlib.util.spec_from_file_location("sb3_ppo_carmaze", EXAMPLE)
     module = importlib.util.module_from_spec(spec)
