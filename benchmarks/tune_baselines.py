@@ -84,11 +84,19 @@ def _parse_value(text: str):
         return text
 
 
+def _grid_key(sc: Scenario) -> tuple:
+    """A scenario's map by content (its shape and cells), whatever its name."""
+    grid = sc.maze().grid
+    return grid.shape, grid.tobytes()
+
+
 def reporting_only(chosen: list[Scenario], robot: str) -> str | None:
     """Why ``chosen`` must not be used to choose settings (scenarios on a test map, or from an
     OOD suite or its seeds), or None when it may."""
-    test_maps = {sc.map_name for sc in scenario_split("test", robot=robot)}
-    bad = [sc.name for sc in chosen if sc.map_name in test_maps]
+    tests = scenario_split("test", robot=robot)
+    test_maps = {sc.map_name for sc in tests}
+    test_grids = {_grid_key(sc) for sc in tests}  # a test map copied under another name, too
+    bad = [sc.name for sc in chosen if sc.map_name in test_maps or _grid_key(sc) in test_grids]
     if bad:
         return f"{bad} are on test maps; tune on the validation mazes only"
     bad = ood_scenario_names(chosen)

@@ -52,3 +52,20 @@ def test_test_scenarios_are_refused_by_name(capsys):
     assert "['Race'] are test scenarios" in capsys.readouterr().err
     with pytest.raises(_Started):
         tune_baselines.main(["rrt", "--scenarios", "ValSmall"])
+
+
+def test_a_test_map_copied_under_another_name_is_refused(tmp_path, capsys):
+    """The check compares the maps' cells, not only their names."""
+    import shutil
+
+    from ditree_envs.maze import builtin_map_path
+
+    sc = get_scenario("Race")
+    (tmp_path / "maps").mkdir()
+    shutil.copy(builtin_map_path(sc.map_name), tmp_path / "maps" / "my_track.csv")
+    f = tmp_path / "tune.csv"
+    f.write_text(HEADER + f"Mine,my_track,{sc.start_cell[0]},{sc.start_cell[1]},0,"
+                          f"{sc.goal_cell[0]},{sc.goal_cell[1]}\n")
+    with pytest.raises(SystemExit):
+        tune_baselines.main(["rrt", "--scenario-file", str(f), "--seeds", "1"])
+    assert "['Mine'] are on test maps" in capsys.readouterr().err
