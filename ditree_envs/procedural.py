@@ -58,6 +58,18 @@ SCENARIO_COLUMNS = ["scenario_name", "maze_name", "start_row", "start_col", "sta
 _FIT_HEADINGS = np.arange(0.0, 360.0, 45.0)
 
 
+#: Batch seeds by purpose, [low, high) each (docs/procedural.md, "Seeds"). A range serves its
+#: purpose only: expert data for training comes from :data:`TRAINING_SEEDS`, never from a range
+#: that chooses settings (the validation split) or reports (the OOD suites).
+TRAINING_SEEDS = (100_000, 2**32)
+RESERVED_SEEDS = {
+    "examples, docs and tests": (0, 1_000),
+    "the generated validation split (choosing settings and checkpoints)": (1_000, 10_000),
+    "the OOD test suites": (10_000, 20_000),
+    "the procedural envs": (2**32, 2**33),
+}
+
+
 class GenerationError(MapError):
     """A generator request that cannot give a usable map or scenario; the message names why."""
 
@@ -101,6 +113,28 @@ def check_density(density: float | None) -> float | None:
     if not 0.0 <= d <= 1.0:
         raise GenerationError(f"density must be in [0, 1], got {density!r}")
     return d
+
+
+def check_training_seeds(low: int, high: int) -> tuple[int, int]:
+    """Check that batch seeds ``[low, high)`` may make training data; returns them.
+
+    Raises:
+        GenerationError: an empty range, one that overlaps a reserved range (naming it), or one
+            outside :data:`TRAINING_SEEDS`.
+    """
+    low, high = int(low), int(high)
+    if high <= low:
+        raise GenerationError(f"map seeds {low}:{high} are an empty range; give A:B with A < B "
+                              f"(seeds A to B-1)")
+    for purpose, (lo, hi) in RESERVED_SEEDS.items():
+        if low < hi and lo < high:
+            raise GenerationError(
+                f"map seeds {low}:{high} overlap {lo}:{hi}, reserved for {purpose}; training data "
+                f"takes batch seeds in {TRAINING_SEEDS[0]}:2^32 (docs/procedural.md, Seeds)")
+    if not (TRAINING_SEEDS[0] <= low and high <= TRAINING_SEEDS[1]):
+        raise GenerationError(f"map seeds {low}:{high} are outside the training range "
+                              f"{TRAINING_SEEDS[0]}:2^32 (docs/procedural.md, Seeds)")
+    return low, high
 
 
 def map_rng(seed: int, index: int = 0) -> np.random.Generator:

@@ -60,6 +60,84 @@ def _add_generation_args(p: argparse.ArgumentParser, robot: str, default_map: st
                    help=f"drop episodes not at the goal after this many steps (default {default_max_steps})")
     p.add_argument("--batch-size", type=_positive_int, default=512, help="episodes simulated in lock-step")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g = p.add_argument_group("generated maps", "collect on maps of ditree_envs.procedural as well as "
+                             "(--map-share) on --map; docs/dataset.md, 'On generated maps'")
+    g.add_argument("--families", default=None, metavar="F1,F2,...",
+                   help="map families to generate (maze, rooms, warehouse, forest, mixed); with "
+                        "--map-seeds, seed A+i gives a map of family i mod k")
+    g.add_argument("--map-seeds", default=None, metavar="A:B",
+                   help="batch seeds A to B-1, one map each (training range 100000:2^32 only)")
+    g.add_argument("--size", default=None, metavar="WxH",
+                   help="size of every generated map (default: each side drawn from 12-31 cells)")
+    g.add_argument("--map-share", type=float, default=0.0, metavar="F",
+                   help="share of the episodes on --map (default 0: all on the generated maps)")
+
+
+def _parse_seed_range(text: str) -> tuple[int, int]:
+    """``"A:B"`` -> ``(A, B)``, checked against the seed ranges reserved for other purposes."""
+    from ..procedural import GenerationError, check_training_seeds
+
+    try:
+        a, b = (int(v.replace("_", "")) for v in text.split(":"))
+    except ValueError:
+        raise CliError(f"--map-seeds {text!r}: expected A:B, two whole numbers (seeds A to B-1)") from None
+    try:
+        return check_training_seeds(a, b)
+    except GenerationError as exc:
+        raise CliError(f"--map-seeds: {exc}") from None
+
+
+def map_plan(args: argparse.Namespace, robot: str, cell_size: float) -> list[dict]:
+    """The maps of a run and how many episodes each gets: ``[{"maze", "name", "episodes", "seed",
+    "spec"}]``. Without ``--families`` one entry, ``--map`` with every episode. With it, a share
+    ``--map-share`` (rounded) on ``--map`` and the rest spread evenly over the generated maps
+    (the first ones get one more when it does not divide), seed ``A + i`` giving map 0 of batch
+    ``A + i``, of family ``i mod k``. A map's episodes draw from a master seed derived from
+    ``(--seed, batch seed)``, so maps never share an episode's random numbers."""
+    import numpy as np
+
+    from ..procedural import GenerationError, check_family, generate_map, parse_size
+
+    if args.families is None:
+        if args.map_seeds is not None or args.size is not None or args.map_share:
+            raise CliError("--map-seeds, --size and --map-share need --families")
+        return [{"maze": _load_map(args.map, cell_size), "name": _map_name(args.map),
+                 "episodes": args.episodes, "seed": args.seed, "spec": None}]
+    if args.map_seeds is None:
+        raise CliError("--families needs --map-seeds A:B (the batch seeds of the generated maps)")
+    if not 0.0 <= args.map_share < 1.0:
+        raise CliError(f"--map-share must be in [0, 1), got {args.map_share:g}")
+    try:
+        families = [check_family(f.strip()) for f in args.families.split(",") if f.strip()]
+        size = parse_size(args.size)
+    except GenerationError as exc:
+        raise CliError(str(exc)) from None
+    if not families:
+        raise CliError("--families: give at least one family")
+    low, high = _parse_seed_range(args.map_seeds)
+    on_map = int(round(args.map_share * args.episodes))
+    n_maps = high - low
+    if args.episodes - on_map < n_maps:
+        raise CliError(f"{args.episodes - on_map} episodes on generated maps cannot cover {n_maps} maps "
+                       f"(--map-seeds {low}:{high}); ask for more episodes or fewer seeds")
+    plan = []
+    if on_map:
+        plan.append({"maze": _load_map(args.map, cell_size), "name": _map_name(args.map),
+                     "episodes": on_map, "seed": args.seed, "spec": None})
+    base, extra = divmod(args.episodes - on_map, n_maps)
+    for i, seed in enumerate(range(low, high)):
+        try:
+            maze, spec = generate_map(families[i % len(families)], seed, 0, size)
+        except GenerationError as exc:
+            raise CliError(str(exc)) from None
+        master = int(np.random.SeedSequence([int(args.seed), seed]).generate_state(1)[0])
+        plan.append({"maze": maze.scaled(cell_size), "name": spec.name, "episodes": base + (i < extra),
+                     "seed": master, "spec": spec})
+    return plan
+
+
+def _map_name(name: str) -> str:
+    return name if Path(name).suffix == "" else str(Path(name).resolve())
 
 
 def _load_map(name: str, cell_size: float = 1.0) -> Maze:
@@ -79,7 +157,7 @@ def run_car(args: argparse.Namespace) -> int:
     from .stats import DatasetStats, write_report
 
     def summarize(collected, maze, folder, dataset_id, report):
-        stats = DatasetStats.from_episodes(collected, maze)
+        stats = DatasetStats.from_episodes(collected, maze)  # (states, actions, episode's maze)
         write_report(stats, maze, folder / "stats", dataset_id, report)
         return (lambda rep: stats.summary(dataset_id, rep)), lambda d: write_report(stats, maze, d,
                                                                                       dataset_id, report)
@@ -118,16 +196,16 @@ def run_point(args: argparse.Namespace) -> int:
 
 
 def point_summary(collected, maze: Maze, dataset_id: str, report: dict) -> str:
-    """A plain-text report of point episodes ``(states[T+1, 4], actions[T, 2])``."""
+    """A plain-text report of point episodes ``(states[T+1, 4], actions[T, 2], episode's maze)``."""
     import numpy as np
 
     from ..point.robot import POINT
 
-    lengths = np.array([len(a) for _, a in collected])
-    speed = np.concatenate([np.hypot(s[:, 2], s[:, 3]) for s, _ in collected])
-    travelled = np.array([np.hypot(*np.diff(s[:, :2], axis=0).T).sum() for s, _ in collected])
-    clear = np.array([POINT.clearance(maze, s).min() for s, _ in collected])
-    force = np.concatenate([np.abs(a).ravel() for _, a in collected])
+    lengths = np.array([len(a) for _, a, _ in collected])
+    speed = np.concatenate([np.hypot(s[:, 2], s[:, 3]) for s, _, _ in collected])
+    travelled = np.array([np.hypot(*np.diff(s[:, :2], axis=0).T).sum() for s, _, _ in collected])
+    clear = np.array([POINT.clearance(m, s).min() for s, _, m in collected])
+    force = np.concatenate([np.abs(a).ravel() for _, a, _ in collected])
     return (f"{dataset_id}: {len(lengths)} episodes, {int(lengths.sum())} steps on {maze.name}\n"
             f"  steps per episode: median {np.median(lengths):.0f}, 5-95 % {np.percentile(lengths, 5):.0f}-"
             f"{np.percentile(lengths, 95):.0f}\n"
@@ -143,8 +221,11 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
                          description: str) -> int:
     """What ``ditree-dataset <robot>`` does for an expert that simulates batches of episodes on a
     map: check the arguments, generate, write the Minari dataset atomically, report.
+    With ``--families`` the episodes are spread over generated maps (:func:`map_plan`), one
+    generator run per map, numbered on through the dataset; every episode's metadata names its map.
     ``summarize(collected, maze, folder, dataset_id, report) -> (text(report), write_to(dir))``
-    writes the statistics into the dataset's folder and returns how to print and copy them;
+    writes the statistics into the dataset's folder and returns how to print and copy them
+    (``collected``: ``(states, actions, episode's maze)``; ``maze``: the ``--map``);
     ``description`` is formatted with ``episodes``, ``map`` and ``seed``."""
     from tqdm import tqdm
 
@@ -155,9 +236,11 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
     if args.max_steps > spec.max_episode_steps:
         raise CliError(f"--max-steps {args.max_steps} exceeds the env's time limit of "
                        f"{spec.max_episode_steps} steps")
-    maze = _load_map(args.map, spec.make_robot().cell_size)
-    map_name = args.map if Path(args.map).suffix == "" else str(Path(args.map).resolve())
-    dataset_id = args.dataset_id or ds.default_dataset_id(robot, map_name)
+    cell_size = spec.make_robot().cell_size
+    generated = args.families is not None
+    map_name = _map_name(args.map)
+    dataset_id = args.dataset_id or (f"ditree/{robot}maze-generated-expert-v0" if generated
+                                     else ds.default_dataset_id(robot, map_name))
     try:
         ds.validate_dataset_id(dataset_id)
     except ds.DatasetError as exc:
@@ -165,14 +248,17 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
     final = ds.datasets_root() / dataset_id
     if final.exists() and not args.force:
         raise CliError(f"dataset {dataset_id!r} already exists at {final}; pass --force to overwrite it")
-    try:  # a map without start/goal pairs far enough apart fails here, before anything runs
-        plan_episode(maze, config, args.seed, 0, args.max_steps)
-    except MapError as exc:
-        raise CliError(str(exc)) from None
+    maps = map_plan(args, robot, cell_size)
+    maze = maps[0]["maze"] if maps[0]["spec"] is None else _load_map(args.map, cell_size)
+    for m in maps:  # a map without start/goal pairs far enough apart fails here, before anything runs
+        try:
+            plan_episode(m["maze"], config, m["seed"], 0, args.max_steps)
+        except MapError as exc:
+            raise CliError(str(exc)) from None
     report = GenerationReport()
     bar = tqdm(total=args.episodes, unit="ep", disable=args.no_progress, dynamic_ncols=True,
                desc=f"{robot} expert")
-    collected: list = []   # (states, actions) for the statistics
+    collected: list = []   # (states, actions, maze) for the statistics
     drops = {"n": 0}
 
     def progress(status: str) -> None:
@@ -183,29 +269,53 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
             drops["n"] += 1
             bar.set_postfix(dropped=drops["n"], refresh=False)
 
-    def episodes():
-        for batch in generate(maze, args.episodes, args.seed, config, max_steps=args.max_steps,
-                              batch_size=args.batch_size, report=report, progress=progress):
-            collected.extend((ep.states, ep.actions) for ep in batch)
-            yield batch
+    def batches():
+        index = 0
+        for m in maps:
+            part = GenerationReport()
+            extra_meta = {} if m["spec"] is None else {
+                "map_family": m["spec"].family, "map_seed": int(m["spec"].seed),
+                "map_index": int(m["spec"].index)}
+            for batch in generate(m["maze"], m["episodes"], m["seed"], config, max_steps=args.max_steps,
+                                  batch_size=args.batch_size, report=part, progress=progress):
+                collected.extend((ep.states, ep.actions, m["maze"]) for ep in batch)
+                out = []
+                for ep in batch:
+                    out.append((buffer(ep, m["maze"], index), {**metadata(ep, m["name"]), **extra_meta}))
+                    index += 1
+                yield out
+            _merge_report(report, part)
 
     t0 = time.perf_counter()
     held: dict = {}
 
     def extra() -> dict:
         held["report"] = {**report.as_dict(), "wall_time_s": time.perf_counter() - t0}
-        return {"generator": generator, "robot": robot, "map_name": map_name,
+        meta = {"generator": generator, "robot": robot, "map_name": map_name,
                 "seed": args.seed, "episodes": args.episodes, "max_steps": args.max_steps,
                 "batch_size": args.batch_size, "config": asdict(config), "report": held["report"]}
+        if generated:
+            meta["generated_maps"] = {
+                "families": args.families.split(","), "map_seeds": list(_parse_seed_range(args.map_seeds)),
+                "size": args.size, "map_share": args.map_share,
+                "episodes_on_map": sum(m["episodes"] for m in maps if m["spec"] is None),
+                "maps": [{"name": m["name"], "family": m["spec"].family, "seed": m["spec"].seed,
+                          "index": m["spec"].index, "width": m["spec"].width, "height": m["spec"].height,
+                          "episodes": m["episodes"]} for m in maps if m["spec"] is not None]}
+        return meta
 
     def finalize(folder: Path) -> None:
         held["text"], held["write"] = summarize(collected, maze, folder, dataset_id, held["report"])
 
+    env = ds.env_spec(spec.env_prefix, map_name)
+    if generated:
+        env = _procedural_env_spec(spec.env_prefix, args.families.split(","), maps) or env
+    where = (f"{len(maps) - (maps[0]['spec'] is None)} generated maps ({args.families}, seeds "
+             f"{args.map_seeds}) and {map_name}" if generated else map_name)
     try:
         path = ds.write_dataset(
-            dataset_id, ds.episode_batches_to_buffers(episodes(), maze, map_name, buffer, metadata),
-            ds.env_spec(spec.env_prefix, map_name), force=args.force, algorithm_name=algorithm_name,
-            description=f"{args.episodes} " + description.format(map=map_name, seed=args.seed),
+            dataset_id, batches(), env, force=args.force, algorithm_name=algorithm_name,
+            description=f"{args.episodes} " + description.format(map=where, seed=args.seed),
             extra_metadata=extra, finalize=finalize)
     except (ds.DatasetError, RuntimeError) as exc:
         raise CliError(str(exc)) from None
@@ -222,11 +332,40 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
     return 0
 
 
+def _merge_report(total, part) -> None:
+    total.attempts += part.attempts
+    total.kept += part.kept
+    total.steps += part.steps
+    total.dropped.update(part.dropped)
+    total.dropped_by_start.update(part.dropped_by_start)
+
+
+def _procedural_env_spec(prefix: str, families: list[str], maps: list[dict]):
+    """``<prefix>-Procedural-v0`` over the run's families and map sides (its observation space
+    covers every map of the dataset), or None if the robot has no procedural env."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    import ditree_envs  # noqa: F401  (registers the ids)
+
+    try:
+        env = gym.spec(f"{prefix}-Procedural-v0")
+    except gym.error.Error:
+        return None
+    sides = [s for m in maps for s in m["maze"].shape]
+    return dataclasses.replace(env, kwargs={**(env.kwargs or {}), "families": list(families),
+                                            "sides": (min(sides), max(sides))})
+
+
 def run_ant(args: argparse.Namespace) -> int:
     """``ditree-dataset ant``: the ant spec's expert hook."""
     from . import dataset as ds
     from .ant_expert import generate_ant_dataset
 
+    if args.families is not None:
+        raise CliError("--families (generated maps) is implemented for the car and point experts, "
+                       "not yet for the ant's")
     try:
         path, text = generate_ant_dataset(
             args.episodes, seed=args.seed, dataset_id=args.dataset_id, force=args.force,

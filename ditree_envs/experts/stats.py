@@ -36,14 +36,17 @@ class DatasetStats:
     u_delta: np.ndarray
 
     @classmethod
-    def from_episodes(cls, episodes: Iterable[tuple[np.ndarray, np.ndarray]], maze: Maze) -> DatasetStats:
-        """Collect from ``(states[T+1, 6], actions[T, 2])`` pairs."""
+    def from_episodes(cls, episodes: Iterable[tuple], maze: Maze) -> DatasetStats:
+        """Collect from ``(states[T+1, 6], actions[T, 2])`` pairs on ``maze``, or from
+        ``(states, actions, episode_maze)`` triples (a dataset on several maps): the clearance is
+        measured on the episode's map, and only episodes on ``maze`` count for the coverage plot."""
         cols: dict[str, list] = {k: [] for k in ("lengths", "travelled", "min_clearance", "v", "D",
                                                   "delta", "clearance", "xy", "u_D", "u_delta")}
-        for states, actions in episodes:
+        for states, actions, *on in episodes:
             s = np.asarray(states, dtype=np.float64)
             a = np.asarray(actions)
-            c = CAR.clearance(maze, s)
+            m = on[0] if on else maze
+            c = CAR.clearance(m, s)
             cols["lengths"].append(len(a))
             cols["travelled"].append(float(np.hypot(*np.diff(s[:, :2], axis=0).T).sum()))
             cols["min_clearance"].append(float(c.min()))
@@ -51,12 +54,14 @@ class DatasetStats:
             cols["D"].append(s[:, 4].astype(np.float32))
             cols["delta"].append(s[:, 5].astype(np.float32))
             cols["clearance"].append(c.astype(np.float32))
-            cols["xy"].append(s[:, :2].astype(np.float32))
+            if m is maze:
+                cols["xy"].append(s[:, :2].astype(np.float32))
             cols["u_D"].append(a[:, 0].astype(np.float32))
             cols["u_delta"].append(a[:, 1].astype(np.float32))
         if not cols["lengths"]:
             raise ValueError("no episodes")
         per_ep = {k: np.asarray(cols[k]) for k in ("lengths", "travelled", "min_clearance")}
+        cols["xy"].append(np.zeros((0, 2), np.float32))
         per_step = {k: np.concatenate(cols[k]) for k in ("v", "D", "delta", "clearance", "xy", "u_D",
                                                          "u_delta")}
         return cls(**per_ep, **per_step)
@@ -188,8 +193,19 @@ def dataset_stats(dataset) -> tuple[DatasetStats, Maze, dict]:
     if map_name is None:
         raise ValueError("the dataset does not say which map it was made on")
     maze = Maze.load(map_name, cell_size=CAR.cell_size)
-    stats = DatasetStats.from_episodes(((ep.observations["state"], ep.actions)
-                                        for ep in dataset.iterate_episodes()), maze)
+    generated = meta.get("generated_maps")
+    if not generated:
+        stats = DatasetStats.from_episodes(((ep.observations["state"], ep.actions)
+                                            for ep in dataset.iterate_episodes()), maze)
+        return stats, maze, meta
+    from ..procedural import generate_map
+
+    size = generated.get("size")
+    mazes = {m["name"]: generate_map(m["family"], int(m["seed"]), int(m["index"]), size)[0].scaled(
+        CAR.cell_size) for m in generated["maps"]}
+    names = [e.get("map_name") for e in dataset.storage.get_episode_metadata(range(dataset.total_episodes))]
+    stats = DatasetStats.from_episodes(((ep.observations["state"], ep.actions, mazes.get(n, maze))
+                                        for ep, n in zip(dataset.iterate_episodes(), names)), maze)
     return stats, maze, meta
 
 
