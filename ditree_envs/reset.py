@@ -1,5 +1,6 @@
-"""What CarMaze and AntMaze share: the problem a constructor names, the reset option keys,
-drawing the start and goal cells at reset, and the check that ``step`` follows a ``reset``."""
+"""What the robots' envs share: the problem a constructor names, the reset option keys, drawing
+the start and goal cells at reset, the checks a ``step`` makes (after a ``reset``, an action of the
+right shape with no NaN) and the rule that ends a step (collision or goal)."""
 
 from __future__ import annotations
 
@@ -91,3 +92,23 @@ def resolve_reset(maze: Maze, defaults: dict[str, Any], options: dict[str, Any] 
         goal = choices[rng.integers(len(choices))]
     return (maze.check_free_cell(start, "start"), maze.check_free_cell(goal, "goal"),
             check_heading(cfg.get("start_heading_deg")))
+
+
+def check_action(action, action_dim: int) -> np.ndarray:
+    """``action`` as a float64 vector of ``action_dim`` finite values; ValueError naming the problem."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape != (action_dim,):
+        raise ValueError(f"action must have shape ({action_dim},), got {np.shape(action)}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"action contains NaN or inf: {a}")
+    return a
+
+
+def step_outcome(robot, maze: Maze, state: np.ndarray, goal: np.ndarray,
+                 collided: bool = False) -> tuple[bool, bool, float]:
+    """``(success, collided, reward)`` of the state a step reached: a collision (the robot's own
+    test, or ``collided`` already) ends the episode with -1, the goal disc (strictly inside
+    ``robot.goal_tolerance``) with +1, anything else is 0."""
+    collided = collided or bool(robot.in_collision(maze, state[None])[0])
+    success = (not collided) and bool(np.hypot(*(state[:2] - goal)) < robot.goal_tolerance)
+    return success, collided, 1.0 if success else (-1.0 if collided else 0.0)

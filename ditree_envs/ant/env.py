@@ -24,7 +24,7 @@ from gymnasium import spaces
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
-from ..reset import check_steppable, resolve_problem, resolve_reset
+from ..reset import check_action, check_steppable, resolve_problem, resolve_reset, step_outcome
 from .robot import (
     ACTION_DIM,
     ANT,
@@ -162,21 +162,15 @@ class AntMazeEnv(gym.Env):
         return self._obs(), self._info()
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (ACTION_DIM,):
-            raise ValueError(f"action must have shape ({ACTION_DIM},), got {np.shape(action)}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action contains NaN or inf: {a}")
+        a = check_action(action, ACTION_DIM)
         check_steppable(self._reset_called, self._done)
         t0 = self.data.time
         self._inner.step(a)
         state = self.robot_state()
         # MuJoCo resets a diverging simulation (time restarts at 0); propagate returns NaN there
         diverged = self.data.time < t0 + 0.5 * ANT.dt
-        collided = diverged or bool(ANT.in_collision(self.maze, state[None])[0])
-        success = (not collided) and bool(np.hypot(*(state[:2] - self._goal)) < ANT.goal_tolerance)
+        success, collided, reward = step_outcome(ANT, self.maze, state, self._goal, diverged)
         self._done = collided or success
-        reward = 1.0 if success else (-1.0 if collided else 0.0)
         return self._obs(), reward, self._done, False, self._info(success, collided)
 
     def render(self):

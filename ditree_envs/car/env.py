@@ -15,7 +15,7 @@ from gymnasium import spaces
 from ..maze import MapError, MapLike
 from ..problem import PlanningProblem
 from ..render import GOAL, ROBOT, TopDown
-from ..reset import check_steppable, resolve_problem, resolve_reset
+from ..reset import check_action, check_steppable, resolve_problem, resolve_reset, step_outcome
 from . import dynamics
 from .robot import CAR, DISC_OFFSET, DISC_RADIUS
 
@@ -85,17 +85,11 @@ class CarMazeEnv(gym.Env):
         return self._obs(), self._info()
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (dynamics.ACTION_DIM,):
-            raise ValueError(f"action must have shape ({dynamics.ACTION_DIM},), got {np.shape(action)}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action contains NaN or inf: {a}")
+        a = check_action(action, dynamics.ACTION_DIM)
         check_steppable(self._reset_called, self._done)
         self._state = dynamics.propagate(self._state[None], a[None, None])[0, 1]
-        collided = bool(CAR.in_collision(self.maze, self._state[None])[0])
-        success = (not collided) and bool(np.hypot(*(self._state[:2] - self._goal)) < CAR.goal_tolerance)
+        success, collided, reward = step_outcome(CAR, self.maze, self._state, self._goal)
         self._done = collided or success
-        reward = 1.0 if success else (-1.0 if collided else 0.0)
         return self._obs(), reward, self._done, False, self._info(success, collided)
 
     def render(self):

@@ -90,17 +90,24 @@ class CarExpertConfig:
     path_jitter: float = 0.05                          # random cell-cost jitter (tie breaking)
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            if isinstance(value, tuple) and not value[0] <= value[1]:
-                raise ValueError(f"{name}: low {value[0]} > high {value[1]}")
-        if not 0.0 <= self.max_offset < self.corner_radius[0]:
-            raise ValueError("max_offset must be in [0, corner_radius low): the offset arc would fold")
-        if self.corner_radius[1] > 0.5:
-            raise ValueError("corner_radius above 0.5 m leaves the corner cell")
-        if self.min_path_cells < 1:
-            raise ValueError("min_path_cells must be >= 1")
-        if self.min_clearance < 0.0:
-            raise ValueError("min_clearance must be >= 0")
+        check_config(self)
+
+
+def check_config(config) -> None:
+    """ValueError unless an expert config's ranges are ordered and its reference fits the cells
+    (``corner_radius``, ``max_offset``, ``min_path_cells``, ``min_clearance``; every expert that
+    builds :func:`reference` has them)."""
+    for name, value in asdict(config).items():
+        if isinstance(value, tuple) and not value[0] <= value[1]:
+            raise ValueError(f"{name}: low {value[0]} > high {value[1]}")
+    if not 0.0 <= config.max_offset < config.corner_radius[0]:
+        raise ValueError("max_offset must be in [0, corner_radius low): the offset arc would fold")
+    if config.corner_radius[1] > 0.5:
+        raise ValueError("corner_radius above 0.5 m leaves the corner cell")
+    if config.min_path_cells < 1:
+        raise ValueError("min_path_cells must be >= 1")
+    if config.min_clearance < 0.0:
+        raise ValueError("min_clearance must be >= 0")
 
 
 @dataclass

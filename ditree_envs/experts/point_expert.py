@@ -25,7 +25,7 @@ episode ends on reaching the goal disc (success), on a collision or after ``max_
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
@@ -39,6 +39,7 @@ from .car_expert import (
     GenerationReport,
     _near_wall,
     _uniform,
+    check_config,
     episode_seed,
     generate_episodes,
     grid_path,
@@ -69,17 +70,7 @@ class PointExpertConfig:
     path_jitter: float = 0.05                          # random cell-cost jitter (tie breaking)
 
     def __post_init__(self) -> None:
-        for name, value in asdict(self).items():
-            if isinstance(value, tuple) and not value[0] <= value[1]:
-                raise ValueError(f"{name}: low {value[0]} > high {value[1]}")
-        if not 0.0 <= self.max_offset < self.corner_radius[0]:
-            raise ValueError("max_offset must be in [0, corner_radius low): the offset arc would fold")
-        if self.corner_radius[1] > 0.5:
-            raise ValueError("corner_radius above 0.5 m leaves the corner cell")
-        if self.min_path_cells < 1:
-            raise ValueError("min_path_cells must be >= 1")
-        if self.min_clearance < 0.0:
-            raise ValueError("min_clearance must be >= 0")
+        check_config(self)
 
 
 @dataclass
