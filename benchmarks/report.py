@@ -476,7 +476,7 @@ def _robot_sections(robot: str, trials: pd.DataFrame, reference: str, figures: d
         body.append([p, c.k, _fmt_mean_std(*_mean_std(c.metric("path_length_m")), " m", 2),
                      _fmt_mean_std(*_mean_std(c.metric("path_duration_s")), " s", 2),
                      _fmt_mean_std(*_mean_std(clear), " m", 3), f"{min(clear):.3f} m" if clear else "–",
-                     _fmt_mean_std(*_mean_std(c.metric("smoothness")), "", 3)])
+                     _fmt_mean_std(*_mean_std(c.metric("smoothness")), "")])
     sections.append(Section(f"{title}: path quality (validated solutions)", table=Table(
         ["Planner", "Paths", "Length", "Duration", "Min clearance", "Worst clearance", "Smoothness"], body,
         "Over the re-simulated paths of the successful trials. Length: planar distance travelled; "
@@ -526,7 +526,7 @@ def _robot_sections(robot: str, trials: pd.DataFrame, reference: str, figures: d
                          _fmt_mean_std(*_mean_std(c.metric("path_length_m")), " m", 2),
                          _fmt_mean_std(*_mean_std(c.metric("path_duration_s")), " s", 2),
                          _fmt_mean_std(*_mean_std(c.metric("min_clearance_m")), " m", 3),
-                         _fmt_mean_std(*_mean_std(c.metric("smoothness")), "", 3),
+                         _fmt_mean_std(*_mean_std(c.metric("smoothness")), ""),
                          _fmt_count(c.trials, "iterations"), _fmt_count(c.trials, "tree_size")])
     sections.append(Section(f"{title}: details per scenario and planner", table=Table(
         ["Scenario", "Planner", "Trials", "Success", "Time", "Median [95 % CI]", "Length", "Duration",

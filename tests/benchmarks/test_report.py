@@ -22,6 +22,7 @@ from benchmarks.report import (
     COLD_COLUMN,
     PAPER_SUCCESS_120S,
     STATUS_MEANINGS,
+    _fmt_mean_std,
     bootstrap_median,
     build_report,
     follows_paper_protocol,
@@ -330,3 +331,9 @@ def test_success_curves_that_coincide_stay_apart_and_the_axis_starts_at_the_firs
     fig = success_curve_figure(curves[:1], 120.0, "t", paper={"a": 50.0})
     assert "paper, 120 s" in [ln.get_label() for ln in fig.axes[0].get_lines()]
 
+
+
+def test_small_metrics_keep_two_significant_digits():
+    # a smooth policy's action changes are ~1e-4: three fixed decimals printed them as 0.000 ± 0.000
+    assert _fmt_mean_std(0.000214, 0.0000512, "") == "0.00021 ± 0.00005"
+    assert _fmt_mean_std(0.097, 0.014, "") == "0.097 ± 0.014"
