@@ -1,11 +1,13 @@
-"""A second name for DiTree, ``ditree-b``, so that two checkpoints (or two settings) run
-interleaved in one benchmark, trial by trial on the same seeds, and machine load hits both alike.
+"""More names for DiTree, ``ditree-b`` and ``ditree-c``, so that two or three checkpoints (or
+settings) run interleaved in one benchmark, trial by trial on the same seeds, and machine load
+hits them alike.
 
     ditree-bench run --plugin benchmarks.ditree_alias --planners ditree,ditree-b \\
         --param ditree.checkpoint=flow --param ditree-b.checkpoint=runs/car_generated/best.pt
 
-``ditree-b`` is the same planner class with the same per-robot defaults (they are looked up
-under ``ditree``); only the name in the results differs.
+``ditree-bench track`` re-plans such trials too (it imports the plugins a run recorded).
+``ditree-b`` and ``ditree-c`` are the same planner class with the same per-robot defaults (they
+are looked up under ``ditree``); only the name in the results differs.
 """
 
 from __future__ import annotations
@@ -19,4 +21,5 @@ def _ditree(**params):
     return DiTree(**params)
 
 
-register_planner("ditree-b", _ditree)
+for _name in ("ditree-b", "ditree-c"):
+    register_planner(_name, _ditree)

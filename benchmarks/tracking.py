@@ -168,6 +168,21 @@ class _Replanner:
         return problem, v, ""
 
 
+def _load_recorded_plugins(directory: Path) -> None:
+    """Import the plugins the folder's runs recorded in ``run.json`` (``--plugin``), so that a
+    trial of a plugin's planner can be planned again; a plugin that no longer imports is an error."""
+    from .store import read_sidecar
+    from .trials import load_plugins
+    plugins = []
+    for run in read_sidecar(directory).get("runs", []):
+        plugins += [p for p in (run.get("config") or {}).get("plugins", []) or [] if p not in plugins]
+    try:
+        load_plugins(plugins)
+    except Exception as exc:  # noqa: BLE001 - any import failure is the user's to fix
+        raise TrackError(f"{directory}/run.json: the runs used --plugin {', '.join(plugins)}, which "
+                         f"does not import here: {type(exc).__name__}: {exc}") from None
+
+
 _SCENARIOS: dict[tuple[str, str], Any] = {}
 
 
@@ -380,6 +395,7 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
     """Execute the solved trials of ``cfg.dir``; returns counts (runs done, skipped, not reproduced)."""
     directory = Path(cfg.dir)
     robot, solved = solved_trials(directory)
+    _load_recorded_plugins(directory)
     controllers = resolve_controllers(robot, cfg.controllers, cfg.replan)
     try:
         base_pert = perturbation_for(robot, cfg.perturb)

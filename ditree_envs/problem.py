@@ -8,6 +8,7 @@ planner gets only a SpaceInformation. Envs hand one out through
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -79,6 +80,9 @@ class PlanningProblem:
         goal: the goal position ``(x, y)``; reached when within ``goal_tolerance`` metres.
         goal_tolerance: radius of the goal disc in metres.
         name: a label for results and plots (the scenario name).
+        margin: clearance [m] every valid state keeps from the walls beyond the footprint
+            (:meth:`is_valid`); 0, the default, allows touching. A planner's ``margin`` tunable
+            plans on :meth:`with_margin`; validation and execution use the true footprint.
     """
 
     robot: Robot
@@ -88,6 +92,7 @@ class PlanningProblem:
     goal_tolerance: float
     name: str = ""
     meta: dict = field(default_factory=dict)
+    margin: float = 0.0
 
     def __post_init__(self) -> None:
         self.start = np.asarray(self.start, dtype=np.float64).copy()
@@ -103,6 +108,22 @@ class PlanningProblem:
         if self.robot.in_collision(self.maze, self.start[None])[0]:
             raise ValueError(f"start state {np.round(self.start[:2], 3).tolist()} is in collision "
                              f"on map {self.maze.name!r}")
+        if not (np.isfinite(self.margin) and 0.0 <= self.margin < self.maze.cell_size / 2):
+            raise ValueError(f"margin must be in [0, cell_size/2 = {self.maze.cell_size / 2}) m, "
+                             f"got {self.margin}")
+        if self.margin > 0:
+            start_clearance = float(self.robot.clearance(self.maze, self.start[None])[0])
+            if start_clearance <= self.margin:
+                raise ValueError(f"start state {np.round(self.start[:2], 3).tolist()} is "
+                                 f"{start_clearance:.3f} m from a wall on map {self.maze.name!r}, "
+                                 f"inside the planning margin of {self.margin} m")
+
+    def with_margin(self, margin: float) -> PlanningProblem:
+        """This problem with every valid state ``margin`` metres clear of the walls (a copy;
+        ``self`` if the margin is already that). ValueError if the start is not that clear."""
+        if float(margin) == self.margin:
+            return self
+        return dataclasses.replace(self, margin=float(margin), meta=dict(self.meta))
 
     # --- properties planners read ---------------------------------------------------------
     @property
@@ -136,8 +157,12 @@ class PlanningProblem:
         return self.robot.propagate(states, actions)
 
     def is_valid(self, states: np.ndarray) -> np.ndarray:
-        """True where states (any leading shape) are collision-free."""
-        return ~self.robot.in_collision(self.maze, states)
+        """True where states (any leading shape) are collision-free, and more than
+        :attr:`margin` metres clear of the walls where the margin is set."""
+        ok = ~self.robot.in_collision(self.maze, states)
+        if self.margin > 0:
+            ok &= self.robot.clearance(self.maze, states) > self.margin
+        return ok
 
     def goal_distance(self, states: np.ndarray) -> np.ndarray:
         return np.linalg.norm(self.robot.position(states) - self.goal, axis=-1)

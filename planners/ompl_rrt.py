@@ -18,6 +18,7 @@ its batched ``propagate`` / ``in_collision`` with a batch of one, which works bu
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import time
@@ -57,11 +58,13 @@ class OMPLRRTConfig:
                                       "throttle, steering for the car); a power of two, as above")
     intermediate_states: bool = param(False, "add every propagation step as a tree node (goal "
                                              "tested at every step, 64x larger tree)")
+    margin: float = param(0.0, "clearance [m] every planned state keeps from the walls beyond the "
+                               "footprint (0 = may touch); slower per state (a clearance query)")
 
     #: Allowed ranges of the numeric tunables (inclusive).
     RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "heading_weight": (0.0, None),
                                 "other_weight": (0.0, None), "min_steps": (0, None),
-                                "max_steps": (0, None)}
+                                "max_steps": (0, None), "margin": (0.0, None)}
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
@@ -92,8 +95,26 @@ def scalar_hooks(problem: PlanningProblem) -> ScalarHooks:
 
     A robot can provide ``scalar_hooks(maze) -> ScalarHooks`` itself, or name a function that
     builds them in its registry entry (:attr:`ditree_envs.robots.RobotSpec.scalar_hooks`; the
-    car's wraps ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``).
+    car's wraps ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``). On a problem with a
+    margin (:meth:`~ditree_envs.problem.PlanningProblem.with_margin`) a state also collides when it
+    is not more than the margin clear of the walls (the robot's batched ``clearance``, B = 1).
     """
+    hooks = _robot_hooks(problem)
+    if problem.margin <= 0:
+        return hooks
+    robot, maze, n, margin = problem.robot, problem.maze, problem.state_dim, problem.margin
+    exact = hooks.collides
+
+    def collides_with_margin(s):
+        if exact(s):
+            return True
+        return float(robot.clearance(maze, np.asarray(s, dtype=np.float64).reshape(1, n))[0]) <= margin
+
+    return dataclasses.replace(hooks, collides=collides_with_margin,
+                               implementation=hooks.implementation + "+margin")
+
+
+def _robot_hooks(problem: PlanningProblem) -> ScalarHooks:
     robot, maze = problem.robot, problem.maze
     own = getattr(robot, "scalar_hooks", None)
     if callable(own):
@@ -179,6 +200,7 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
     deadline = Deadline(budget_s)  # the same budget rule as every planner (inf: until solved)
     t0 = deadline.start
     cfg = resolve_robot_defaults(cfg, "rrt", problem.robot.name)
+    problem = problem.with_margin(cfg.margin)
     try:
         from ompl import base as ob
         from ompl import control as oc

@@ -212,11 +212,14 @@ class BackboneConfig:
                                            "that read a node's history; costs memory)")
     max_failures: int = param(0, "retire a node from selection once this many expansions from it "
                                  "were dropped (edges into a wall); 0 = never. The root stays")
+    margin: float = param(0.0, "clearance [m] every planned state keeps from the walls beyond the "
+                               "footprint (0 = may touch); a path with margin survives tracking "
+                               "errors, at the cost of narrow passages")
 
     #: Allowed ranges of the numeric tunables (inclusive); subclasses extend it.
     RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "batch_size": (1, None),
                                 "min_prefix_steps": (1, None), "heading_weight": (0.0, None),
-                                "max_failures": (0, None)}
+                                "max_failures": (0, None), "margin": (0.0, None)}
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
@@ -347,6 +350,7 @@ class RRTBackbone:
         deadline = Deadline(budget_s)
         rng = np.random.default_rng(seed)
         cfg = self.cfg
+        problem = problem.with_margin(cfg.margin)
         timer = PhaseTimer()
         tree = Tree(problem.start, problem.action_dim, cfg.store_edge_states)
         self.reset(problem, tree)

@@ -176,3 +176,30 @@ def _track_exit(argv) -> int:
     with pytest.raises(SystemExit) as exc:
         main(argv)
     return exc.value.code
+
+
+def test_track_imports_the_plugins_the_run_recorded(tmp_path, scenario_file, capsys):
+    # a planner that only a plugin file registers: track must import the file from run.json
+    plugin = tmp_path / "weave_plugin.py"
+    plugin.write_text("from planners.base import register_planner\n"
+                      "from tests.benchmarks.test_tracking import Weave\n"
+                      "register_planner('file-weave', Weave)\n")
+    out = tmp_path / "res"
+    assert main(["run", "--planners", "file-weave", "--plugin", str(plugin), "--scenario-file",
+                 str(scenario_file), "--trials", "1", "--time-limit", "5", "--workers", "1",
+                 "--out", str(out), "--no-progress", "--no-report"]) == 0
+    import sys
+
+    import planners.base as base
+    base._REGISTRY.pop("file-weave")  # as in a fresh `ditree-bench track` process
+    for name in [m for m in sys.modules if m.startswith("ditree_plugin_weave_plugin")]:
+        del sys.modules[name]
+    counts = run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
+    assert counts["runs"] == 1 and counts["not_reproduced"] == 0
+    plugin.unlink()  # a plugin that no longer imports is named
+    base._REGISTRY.pop("file-weave")
+    for name in [m for m in sys.modules if m.startswith("ditree_plugin_weave_plugin")]:
+        del sys.modules[name]
+    (out / TRACK_FILE).unlink()
+    with pytest.raises(TrackError, match="weave_plugin.py"):
+        run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)

@@ -288,3 +288,41 @@ def test_ompl_state_layout_reads_back_exactly(state_space, weight):
 def test_max_failures_must_not_be_negative(tiny):
     with pytest.raises(ValueError, match="max_failures"):
         make_planner("ditree", max_failures=-1).plan(tiny, 0.5, 0)
+
+
+@pytest.mark.parametrize("name", ["rrt-uniform", "sst", "rrt"])
+def test_margin_keeps_every_planned_state_clear_of_the_walls(tiny, name):
+    # the tiny map's cells are 1 m; the car's discs are 0.1 m: 0.1 m more is room to spare
+    margin = 0.1
+    solved = 0
+    for seed in range(4):
+        res = make_planner(name, margin=margin).plan(tiny, 5.0, seed)
+        assert res.params["margin"] == margin
+        if res.success:
+            solved += 1
+            assert float(tiny.clearance(res.states).min()) > margin
+            assert tiny.is_valid(res.states).all()  # the true footprint, as the validator checks
+    assert solved >= 3
+
+
+def test_margin_problem_checks_and_validity():
+    problem = _problem(OPEN_5x5, (1, 1), (3, 3))
+    assert problem.with_margin(0.0) is problem and problem.margin == 0.0
+    clear = float(problem.clearance(problem.start[None])[0])  # 0.5 - 0.1 m from the corner cell's walls
+    with pytest.raises(ValueError, match="inside the planning margin"):
+        problem.with_margin(clear + 0.01)
+    for bad in (-0.1, float("nan"), 0.5):
+        with pytest.raises(ValueError, match="margin must be in"):
+            problem.with_margin(bad)
+    with_margin = problem.with_margin(0.2)
+    assert problem.margin == 0.0 and with_margin.margin == 0.2  # a copy; the original is untouched
+    # a state 0.15 m from a wall: valid for the footprint, not for a 0.2 m margin
+    near = problem.start.copy()
+    near[:2] = problem.maze.cell_to_world((2, 2)) + np.array([0.0, 0.0])
+    near[2] = 0.0
+    wall_x = problem.maze.cell_to_world((2, 3))[0] + 0.5  # the east wall's face at column 4
+    near[0] = wall_x - 0.175 - 0.15  # front disc centre 0.075 m ahead, radius 0.1 m
+    assert float(problem.clearance(near[None])[0]) == pytest.approx(0.15)
+    assert problem.is_valid(near[None])[0] and not with_margin.is_valid(near[None])[0]
+    with pytest.raises(ValueError, match="margin"):
+        make_planner("rrt-uniform", margin=-1.0)
