@@ -1,13 +1,13 @@
-"""More names for DiTree, ``ditree-b`` and ``ditree-c``, so that two or three checkpoints (or
-settings) run interleaved in one benchmark, trial by trial on the same seeds, and machine load
-hits them alike.
+"""More names for DiTree, ``ditree-b``, ``ditree-c`` and ``ditree-d``, so that two to four
+checkpoints (or settings) run interleaved in one benchmark, trial by trial on the same seeds, and
+machine load hits them alike.
 
     ditree-bench run --plugin benchmarks.ditree_alias --planners ditree,ditree-b \\
         --param ditree.checkpoint=flow --param ditree-b.checkpoint=runs/car_generated/best.pt
 
 ``ditree-bench track`` re-plans such trials too (it imports the plugins a run recorded).
-``ditree-b`` and ``ditree-c`` are the same planner class with the same per-robot defaults (they
-are looked up under ``ditree``); only the name in the results differs.
+The aliases are the same planner class with the same per-robot defaults (they are looked up
+under ``ditree``); only the name in the results differs.
 """
 
 from __future__ import annotations
@@ -21,5 +21,5 @@ def _ditree(**params):
     return DiTree(**params)
 
 
-for _name in ("ditree-b", "ditree-c"):
+for _name in ("ditree-b", "ditree-c", "ditree-d"):
     register_planner(_name, _ditree)
