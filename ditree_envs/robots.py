@@ -98,6 +98,10 @@ class RobotSpec:
         student_checkpoint: a one-step student distilled from ``checkpoint``
             (:mod:`planners.learning.distill`), shipped beside it and planned with by default
             while it is the student of the shipped ``checkpoint`` (None: none ships).
+        named_checkpoints: other policy files shipped beside them, by the name a planner's
+            ``checkpoint`` may give instead of a path (the car: its one-maze policies,
+            ``flow-onemaze`` and ``student-onemaze``, kept after the generated-maps ones became
+            the default).
         dataset_id: the default expert dataset ``ditree-train`` fits.
         expert: how ``ditree-dataset`` makes expert data (None: no subcommand).
     """
@@ -118,6 +122,7 @@ class RobotSpec:
     planner_defaults: dict[str, dict[str, Any]] = field(default_factory=dict)
     checkpoint: str | None = None
     student_checkpoint: str | None = None
+    named_checkpoints: dict[str, str] = field(default_factory=dict)
     dataset_id: str | None = None
     expert: ExpertSpec | None = None
 

@@ -68,6 +68,16 @@ def check_params(cfg: Any, ranges: Ranges | None = None) -> None:
 SHIPPED_POLICIES = ("flow", "student")
 
 
+def policy_names() -> tuple[str, ...]:
+    """Every name a learned planner's ``checkpoint`` may give instead of a path: the shipped
+    ``SHIPPED_POLICIES`` and the ``named_checkpoints`` of every registered robot (whether the
+    robot planned for ships that one is checked when the policy loads)."""
+    from ditree_envs.robots import get_robot, robot_names
+
+    named = [n for r in robot_names() for n in get_robot(r).named_checkpoints]
+    return tuple(dict.fromkeys((*SHIPPED_POLICIES, *named)))
+
+
 def check_file(cfg: Any, name: str, names: tuple[str, ...] = ()) -> None:
     """Raise a ValueError if the path in field ``name`` of ``cfg`` is set but is not a file (an
     empty string means "the default"; the ``names`` are accepted as they are)."""

@@ -46,7 +46,7 @@ from typing import ClassVar
 from ditree_envs.problem import PlanningProblem
 
 from .base import PlanResult, param, resolve_robot_defaults
-from .checks import SHIPPED_POLICIES, Ranges, check_file
+from .checks import Ranges, check_file, policy_names
 from .samplers import AdaptiveSampler, MixtureSampler, UniformSampler
 from .tree import BackboneConfig, RRTBackbone
 
@@ -72,7 +72,8 @@ class DiTreeConfig(BackboneConfig):
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
     uniform_fraction: float = param(0.0, "share of expansions that use uniform random actions "
                                          "(held 8 steps) instead of the policy")
-    checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one; "
+    checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one "
+                                "(the car also ships 'flow-onemaze' / 'student-onemaze'); "
                                 "empty = the robot's default (its shipped one-step student where "
                                 "one ships, else its flow policy)")
     proposal: str = param("", "where expansions get their actions: 'policy' (every row; "
@@ -96,7 +97,7 @@ class DiTreeConfig(BackboneConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_file(self, "checkpoint", SHIPPED_POLICIES)
+        check_file(self, "checkpoint", policy_names())
         if self.proposal and self.proposal not in self.PROPOSALS:
             raise ValueError(f"proposal must be one of {', '.join(self.PROPOSALS)}, got {self.proposal!r}")
         if self.adaptive_ramp > self.adaptive_hold:

@@ -30,7 +30,7 @@ from .base import (
     params_dict,
     resolve_robot_defaults,
 )
-from .checks import SHIPPED_POLICIES, Ranges, check_file, check_params
+from .checks import Ranges, check_file, check_params, policy_names
 from .tree import finish_path
 
 
@@ -44,7 +44,8 @@ class DPConfig:
                               "default (paper: 500 policy calls = car 4,000, ant 1,000 steps)")
     parallel_rollouts: int = param(8, "rollouts advanced together in one batched policy call")
     euler_steps: int = param(1, "flow-matching Euler steps per policy call (paper: 1)")
-    checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one; "
+    checkpoint: str = param("", "policy checkpoint path, or 'flow' / 'student' for a shipped one "
+                                "(the car also ships 'flow-onemaze' / 'student-onemaze'); "
                                 "empty = the robot's default (its shipped one-step student where "
                                 "one ships, else its flow policy)")
 
@@ -53,7 +54,7 @@ class DPConfig:
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
-        check_file(self, "checkpoint", SHIPPED_POLICIES)
+        check_file(self, "checkpoint", policy_names())
 
 
 class DP:

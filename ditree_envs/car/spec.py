@@ -46,8 +46,10 @@ SPEC = register_robot(RobotSpec(
     footprint=((0.075, 0.10), (-0.075, 0.10)),  # = robot.DISC_OFFSET, DISC_RADIUS (test checks)
     scalar_hooks="ditree_envs.car.robot:scalar_hooks",
     planner_defaults=PLANNER_DEFAULTS,
-    checkpoint="carmaze.pt",
+    checkpoint="carmaze.pt",  # trained on generated maps + the training maze (docs/procedural.md)
     student_checkpoint="carmaze_onestep.pt",
+    named_checkpoints={"flow-onemaze": "carmaze_onemaze.pt",  # trained on the training maze only
+                       "student-onemaze": "carmaze_onemaze_onestep.pt"},
     dataset_id="ditree/carmaze-train-expert-v0",
     expert=ExpertSpec(help="expert CarMaze episodes (grid path + pure pursuit)",
                       run="ditree_envs.experts.cli:run_car", max_steps=1500),

@@ -19,7 +19,7 @@ import numpy as np
 
 from ditree_envs.robots import find_robot, get_robot, robot_names
 
-from ..checks import SHIPPED_POLICIES
+from ..checks import SHIPPED_POLICIES, policy_names
 from .checkpoint import CheckpointError
 from .features import robot_features
 from .policy import FlowPolicy
@@ -47,17 +47,26 @@ def default_checkpoint(robot: str = "car", kind: str = "flow") -> Path:
     files its registry entry names: :class:`ditree_envs.robots.RobotSpec`).
 
     ``kind`` "flow" is the flow-matching policy (``spec.checkpoint``), "student" its one-step
-    student (``spec.student_checkpoint``), "auto" the student where one ships, else the flow.
+    student (``spec.student_checkpoint``), "auto" the student where one ships, else the flow;
+    any other name one of the robot's ``spec.named_checkpoints`` (the car: ``flow-onemaze``,
+    ``student-onemaze``).
 
     Raises:
         CheckpointError: no such checkpoint ships for this robot, or its file is missing.
+        ValueError: ``kind`` names no shipped checkpoint of any robot.
     """
-    if kind not in ("auto", *SHIPPED_POLICIES):
+    if kind not in ("auto", *policy_names()):
         raise ValueError(f"unknown shipped checkpoint kind {kind!r}; choose from auto, "
-                         f"{', '.join(SHIPPED_POLICIES)}")
+                         f"{', '.join(policy_names())}")
     spec = find_robot(robot)
     if spec is None or not spec.checkpoint:
         raise CheckpointError(f"no trained policy ships for robot {robot!r} (available: {shipped_robots()})")
+    if kind not in ("auto", *SHIPPED_POLICIES):
+        if kind not in spec.named_checkpoints:
+            have = ", ".join(("flow", "student") if spec.student_checkpoint else ("flow",))
+            raise CheckpointError(f"no {kind!r} policy ships for robot {robot!r} (it ships: "
+                                  f"{', '.join([have, *spec.named_checkpoints])})")
+        return _shipped(robot, spec.named_checkpoints[kind], f"{kind} policy")
     if kind == "student" or (kind == "auto" and spec.student_checkpoint):
         return _shipped(robot, spec.student_checkpoint, "one-step student policy")
     return _shipped(robot, spec.checkpoint, "policy checkpoint")
@@ -92,10 +101,11 @@ def load_shipped(robot: str, **policy_kw: Any) -> FlowPolicy:
 
 def resolve_checkpoint(robot: str, checkpoint: str | Path | None, **policy_kw: Any) -> FlowPolicy:
     """A planner's ``checkpoint`` setting -> the policy: None or "" the robot's default
-    (:func:`load_shipped`), "flow" / "student" that shipped file, else a path."""
+    (:func:`load_shipped`), "flow" / "student" or a name of ``named_checkpoints`` (the car's
+    "flow-onemaze" / "student-onemaze") that shipped file, else a path."""
     if not checkpoint:
         return load_shipped(robot, **policy_kw)
-    if str(checkpoint) in SHIPPED_POLICIES:
+    if str(checkpoint) in policy_names():
         path = default_checkpoint(robot, str(checkpoint))
         return FlowPolicy.from_checkpoint(path, robot=robot, **policy_kw)
     return FlowPolicy.from_checkpoint(checkpoint, robot=robot, **policy_kw)

@@ -123,8 +123,32 @@ def test_the_shipped_student_is_the_default_while_it_is_the_student_of_the_shipp
     with pytest.warns(RuntimeWarning, match="distilled from other weights than carmaze.pt"):
         policy = sampler.load_shipped("car")
     assert policy.cfg.architecture == "unet"
-    with pytest.raises(ValueError, match="'fastest' is not a file \\(or one of flow, student\\)"):
+    with pytest.raises(ValueError, match="'fastest' is not a file \\(or one of flow, student, "
+                                         "flow-onemaze, student-onemaze\\)"):
         make_planner("ditree", checkpoint="fastest")
+
+
+def test_the_one_maze_policies_stay_shipped_under_their_names():
+    from planners import make_planner
+    from planners.learning import sampler
+
+    flow = make_planner("ditree", checkpoint="flow-onemaze").policy("car")
+    student = make_planner("ditree", checkpoint="student-onemaze").policy("car")
+    assert flow.cfg.architecture == "unet" and flow.backend == "graph"
+    assert flow.checkpoint.dataset_id == "ditree/carmaze-train-expert-v0"
+    assert student.cfg.architecture == "one-step" and student.backend == "graph"
+    # each student is the student of its own teacher
+    assert sampler.teacher_sha256(student) == sampler._file_sha256(default_checkpoint("car", "flow-onemaze"))
+    default = sampler.load_shipped("car")
+    assert sampler.teacher_sha256(default) == sampler._file_sha256(default_checkpoint("car", "flow"))
+    assert sampler.teacher_sha256(default) != sampler.teacher_sha256(student)
+    dp = make_planner("dp", checkpoint="student-onemaze")
+    assert dp._sampler("car").policy.cfg.architecture == "one-step"
+    with pytest.raises(CheckpointError, match="no 'flow-onemaze' policy ships for robot 'ant' "
+                                              "\\(it ships: flow\\)"):
+        default_checkpoint("ant", "flow-onemaze")
+    with pytest.raises(ValueError, match="unknown shipped checkpoint kind 'fastest'"):
+        default_checkpoint("car", "fastest")
 
 
 def test_collection_records_the_teachers_network_calls(tmp_path):

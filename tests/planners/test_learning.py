@@ -416,7 +416,7 @@ def test_shipped_checkpoint_loads_and_samples():
     except CheckpointError:
         pytest.skip("no shipped car checkpoint in this checkout")
     ckpt = load_checkpoint(path, robot="car")
-    assert ckpt.dataset_id == "ditree/carmaze-train-expert-v0"
+    assert ckpt.dataset_id == "ditree/carmaze-generated-expert-v0"  # docs/procedural.md, item 5
     assert ckpt.model_config.horizon == 64 and path.stat().st_size < 10e6
     problem = validation_problems(["ValSmall"])["ValSmall"]
     sampler = FlowSampler(checkpoint=path)
