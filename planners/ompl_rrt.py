@@ -200,7 +200,7 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
     deadline = Deadline(budget_s)  # the same budget rule as every planner (inf: until solved)
     t0 = deadline.start
     cfg = resolve_robot_defaults(cfg, "rrt", problem.robot.name)
-    problem = problem.with_margin(cfg.margin)
+    problem = problem.with_margin(getattr(cfg, "margin", 0.0))  # a caller's config may have none
     try:
         from ompl import base as ob
         from ompl import control as oc
