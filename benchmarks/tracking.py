@@ -168,14 +168,17 @@ class _Replanner:
         return problem, v, ""
 
 
+def _recorded_configs(directory: Path) -> list[dict]:
+    """The ``config`` of every run the folder's ``run.json`` recorded, oldest first."""
+    from .store import read_sidecar
+    return [run.get("config") or {} for run in read_sidecar(directory).get("runs", [])]
+
+
 def _load_recorded_plugins(directory: Path) -> None:
     """Import the plugins the folder's runs recorded in ``run.json`` (``--plugin``), so that a
     trial of a plugin's planner can be planned again; a plugin that no longer imports is an error."""
-    from .store import read_sidecar
     from .trials import load_plugins
-    plugins = []
-    for run in read_sidecar(directory).get("runs", []):
-        plugins += [p for p in (run.get("config") or {}).get("plugins", []) or [] if p not in plugins]
+    plugins = list(dict.fromkeys(p for cfg in _recorded_configs(directory) for p in cfg.get("plugins") or []))
     try:
         load_plugins(plugins)
     except Exception as exc:  # noqa: BLE001 - any import failure is the user's to fix
@@ -191,10 +194,9 @@ def _recorded_scenarios(directory: Path) -> dict[str, Any]:
     file's rows included), by name."""
     from ditree_envs.scenarios import Scenario
 
-    from .store import read_sidecar
     out = {}
-    for run in read_sidecar(directory).get("runs", []):
-        for sc in (run.get("config") or {}).get("scenarios", []) or []:
+    for cfg in _recorded_configs(directory):
+        for sc in cfg.get("scenarios") or []:
             try:
                 out[sc["name"]] = Scenario(**{**sc, "start_cell": tuple(sc["start_cell"]),
                                               "goal_cell": tuple(sc["goal_cell"])})

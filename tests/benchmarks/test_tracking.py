@@ -191,15 +191,17 @@ def test_track_imports_the_plugins_the_run_recorded(tmp_path, scenario_file, cap
     import sys
 
     import planners.base as base
-    base._REGISTRY.pop("file-weave")  # as in a fresh `ditree-bench track` process
-    for name in [m for m in sys.modules if m.startswith("ditree_plugin_weave_plugin")]:
-        del sys.modules[name]
+
+    def forget_plugin():  # as in a fresh `ditree-bench track` process
+        base._REGISTRY.pop("file-weave")
+        for name in [m for m in sys.modules if m.startswith("ditree_plugin_weave_plugin")]:
+            del sys.modules[name]
+
+    forget_plugin()
     counts = run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
     assert counts["runs"] == 1 and counts["not_reproduced"] == 0
     plugin.unlink()  # a plugin that no longer imports is named
-    base._REGISTRY.pop("file-weave")
-    for name in [m for m in sys.modules if m.startswith("ditree_plugin_weave_plugin")]:
-        del sys.modules[name]
+    forget_plugin()
     (out / TRACK_FILE).unlink()
     with pytest.raises(TrackError, match="weave_plugin.py"):
         run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
