@@ -68,6 +68,15 @@ class Robot(Protocol):
     def clearance(self, maze: Maze, states: np.ndarray) -> np.ndarray:
         """Distance from the footprint to the nearest wall [m], ``states[..., n] -> [...]``."""
 
+    # Optional: ``actuator_limits: dict[int, tuple[float, float]]``, the state coordinates that
+    # are actuator positions with hard limits (the car's throttle D and steering angle delta).
+    # A robot that has it can be planned with ``headroom`` (:meth:`PlanningProblem.with_headroom`).
+
+
+def actuator_limits(robot) -> dict[int, tuple[float, float]]:
+    """The robot's actuator states and their limits (``{}`` for a robot that declares none)."""
+    return dict(getattr(robot, "actuator_limits", None) or {})
+
 
 @dataclass
 class PlanningProblem:
@@ -83,6 +92,10 @@ class PlanningProblem:
         margin: clearance [m] every valid state keeps from the walls beyond the footprint
             (:meth:`is_valid`); 0, the default, allows touching. A planner's ``margin`` tunable
             plans on :meth:`with_margin`; validation and execution use the true footprint.
+        headroom: share of each actuator state's range (the robot's ``actuator_limits``: the
+            car's throttle and steering angle) a valid state leaves unused at either end, so
+            that a tracker on a robot that is not quite the model has authority left to correct
+            with (:meth:`with_headroom`); 0, the default, allows the full range.
     """
 
     robot: Robot
@@ -93,6 +106,7 @@ class PlanningProblem:
     name: str = ""
     meta: dict = field(default_factory=dict)
     margin: float = 0.0
+    headroom: float = 0.0
 
     def __post_init__(self) -> None:
         self.start = np.asarray(self.start, dtype=np.float64).copy()
@@ -117,6 +131,11 @@ class PlanningProblem:
                 raise ValueError(f"start state {np.round(self.start[:2], 3).tolist()} is "
                                  f"{start_clearance:.3f} m from a wall on map {self.maze.name!r}, "
                                  f"inside the planning margin of {self.margin} m")
+        if not (np.isfinite(self.headroom) and 0.0 <= self.headroom < 1.0):
+            raise ValueError(f"headroom must be in [0, 1), got {self.headroom}")
+        if self.headroom > 0 and not actuator_limits(self.robot):
+            raise ValueError(f"headroom needs actuator states with limits, and robot "
+                             f"{self.robot.name!r} declares none (its 'actuator_limits')")
 
     def with_margin(self, margin: float) -> PlanningProblem:
         """This problem with every valid state ``margin`` metres clear of the walls (a copy;
@@ -124,6 +143,26 @@ class PlanningProblem:
         if float(margin) == self.margin:
             return self
         return dataclasses.replace(self, margin=float(margin), meta=dict(self.meta))
+
+    def with_headroom(self, headroom: float) -> PlanningProblem:
+        """This problem with every valid state inside the middle ``1 - headroom`` of each
+        actuator state's range (a copy; ``self`` if the headroom is already that). The start may
+        lie outside (a replan from a moving robot): edges leave it in one step or two. ValueError
+        for a robot without actuator states or a headroom outside [0, 1)."""
+        if float(headroom) == self.headroom:
+            return self
+        return dataclasses.replace(self, headroom=float(headroom), meta=dict(self.meta))
+
+    def actuator_box(self) -> list[tuple[int, float, float]]:
+        """``(state index, low, high)`` of each actuator state under :attr:`headroom` (``[]``
+        without headroom)."""
+        if self.headroom <= 0:
+            return []
+        out = []
+        for i, (lo, hi) in actuator_limits(self.robot).items():
+            mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * (1.0 - self.headroom)
+            out.append((int(i), mid - half, mid + half))
+        return out
 
     # --- properties planners read ---------------------------------------------------------
     @property
@@ -158,10 +197,13 @@ class PlanningProblem:
 
     def is_valid(self, states: np.ndarray) -> np.ndarray:
         """True where states (any leading shape) are collision-free, and more than
-        :attr:`margin` metres clear of the walls where the margin is set."""
+        :attr:`margin` metres clear of the walls where the margin is set, with each actuator
+        state inside its range less the :attr:`headroom`."""
         ok = ~self.robot.in_collision(self.maze, states)
         if self.margin > 0:
             ok &= self.robot.clearance(self.maze, states) > self.margin
+        for i, lo, hi in self.actuator_box():
+            ok &= (states[..., i] >= lo) & (states[..., i] <= hi)
         return ok
 
     def goal_distance(self, states: np.ndarray) -> np.ndarray:

@@ -60,11 +60,14 @@ class OMPLRRTConfig:
                                              "tested at every step, 64x larger tree)")
     margin: float = param(0.0, "clearance [m] every planned state keeps from the walls beyond the "
                                "footprint (0 = may touch); slower per state (a clearance query)")
+    headroom: float = param(0.0, "share of each actuator state's range (the car's throttle and "
+                                 "steering angle) planned states leave unused at either end, for "
+                                 "a tracker to correct with (0 = the full range)")
 
     #: Allowed ranges of the numeric tunables (inclusive).
     RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "heading_weight": (0.0, None),
                                 "other_weight": (0.0, None), "min_steps": (0, None),
-                                "max_steps": (0, None), "margin": (0.0, None)}
+                                "max_steps": (0, None), "margin": (0.0, None), "headroom": (0.0, 0.95)}
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
@@ -97,21 +100,28 @@ def scalar_hooks(problem: PlanningProblem) -> ScalarHooks:
     builds them in its registry entry (:attr:`ditree_envs.robots.RobotSpec.scalar_hooks`; the
     car's wraps ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``). On a problem with a
     margin (:meth:`~ditree_envs.problem.PlanningProblem.with_margin`) a state also collides when it
-    is not more than the margin clear of the walls (the robot's batched ``clearance``, B = 1).
+    is not more than the margin clear of the walls (the robot's batched ``clearance``, B = 1); with
+    headroom (:meth:`~ditree_envs.problem.PlanningProblem.with_headroom`), when an actuator state
+    is outside its range less the headroom.
     """
     hooks = _robot_hooks(problem)
-    if problem.margin <= 0:
+    box = problem.actuator_box()
+    if problem.margin <= 0 and not box:
         return hooks
     robot, maze, n, margin = problem.robot, problem.maze, problem.state_dim, problem.margin
     exact = hooks.collides
 
-    def collides_with_margin(s):
+    def collides_tightened(s):
         if exact(s):
             return True
-        return float(robot.clearance(maze, np.asarray(s, dtype=np.float64).reshape(1, n))[0]) <= margin
+        if any(not lo <= s[i] <= hi for i, lo, hi in box):
+            return True
+        return margin > 0 and float(
+            robot.clearance(maze, np.asarray(s, dtype=np.float64).reshape(1, n))[0]) <= margin
 
-    return dataclasses.replace(hooks, collides=collides_with_margin,
-                               implementation=hooks.implementation + "+margin")
+    tags = ("+margin" if margin > 0 else "") + ("+headroom" if box else "")
+    return dataclasses.replace(hooks, collides=collides_tightened,
+                               implementation=hooks.implementation + tags)
 
 
 def _robot_hooks(problem: PlanningProblem) -> ScalarHooks:
@@ -200,7 +210,8 @@ def solve_with_ompl(problem: PlanningProblem, budget_s: float, seed: int, cfg, m
     deadline = Deadline(budget_s)  # the same budget rule as every planner (inf: until solved)
     t0 = deadline.start
     cfg = resolve_robot_defaults(cfg, "rrt", problem.robot.name)
-    problem = problem.with_margin(getattr(cfg, "margin", 0.0))  # a caller's config may have none
+    # a caller's config may have neither
+    problem = problem.with_margin(getattr(cfg, "margin", 0.0)).with_headroom(getattr(cfg, "headroom", 0.0))
     try:
         from ompl import base as ob
         from ompl import control as oc

@@ -229,7 +229,7 @@ class SST:
         from .ompl_rrt import OMPLRRTConfig, solve_with_ompl
 
         space_cfg = OMPLRRTConfig(min_steps=cfg.min_steps, max_steps=cfg.max_steps,
-                                  goal_bias=cfg.goal_bias)
+                                  goal_bias=cfg.goal_bias, margin=cfg.margin, headroom=cfg.headroom)
 
         def make(oc, si):
             planner = oc.SST(si)

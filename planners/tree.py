@@ -215,11 +215,15 @@ class BackboneConfig:
     margin: float = param(0.0, "clearance [m] every planned state keeps from the walls beyond the "
                                "footprint (0 = may touch); a path with margin survives tracking "
                                "errors, at the cost of narrow passages")
+    headroom: float = param(0.0, "share of each actuator state's range (the car's throttle and "
+                                 "steering angle) planned states leave unused at either end, for "
+                                 "a tracker to correct with (0 = the full range)")
 
     #: Allowed ranges of the numeric tunables (inclusive); subclasses extend it.
     RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "batch_size": (1, None),
                                 "min_prefix_steps": (1, None), "heading_weight": (0.0, None),
-                                "max_failures": (0, None), "margin": (0.0, None)}
+                                "max_failures": (0, None), "margin": (0.0, None),
+                                "headroom": (0.0, 0.95)}
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
@@ -350,7 +354,7 @@ class RRTBackbone:
         deadline = Deadline(budget_s)
         rng = np.random.default_rng(seed)
         cfg = self.cfg
-        problem = problem.with_margin(cfg.margin)
+        problem = problem.with_margin(cfg.margin).with_headroom(cfg.headroom)
         timer = PhaseTimer()
         tree = Tree(problem.start, problem.action_dim, cfg.store_edge_states)
         self.reset(problem, tree)

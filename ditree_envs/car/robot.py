@@ -56,6 +56,8 @@ class CarRobot:
     cell_size = CELL_SIZE
     #: Upper bound of the speed from rest [m/s] (admissible cost-to-go bounds for duration costs).
     max_speed = dynamics.terminal_speed()
+    #: Actuator states with hard limits: throttle D and steering angle delta (for ``headroom``).
+    actuator_limits = {4: dynamics.D_LIMITS, 5: dynamics.DELTA_LIMITS}
 
     def propagate(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         return dynamics.propagate(states, actions)

@@ -326,3 +326,53 @@ def test_margin_problem_checks_and_validity():
     assert problem.is_valid(near[None])[0] and not with_margin.is_valid(near[None])[0]
     with pytest.raises(ValueError, match="margin"):
         make_planner("rrt-uniform", margin=-1.0)
+
+
+@pytest.mark.parametrize("name", ["rrt-uniform", "sst", "rrt"])
+def test_headroom_keeps_every_planned_actuator_state_inside_its_reduced_range(tiny, name):
+    headroom = 0.25  # throttle within +-0.75, steering within +-0.3 rad
+    # a uniform action held for a whole edge saturates the steering within 0.2 s: rrt-uniform
+    # keeps the edge up to there instead of dropping it (SST keeps no partial edges)
+    extra = {"keep_valid_prefix": True} if name == "rrt-uniform" else {}
+    solved = 0
+    for seed in range(4):
+        res = make_planner(name, headroom=headroom, **extra).plan(tiny, 5.0, seed)
+        assert res.params["headroom"] == headroom
+        if res.success:
+            solved += 1
+            assert np.abs(res.states[:, 4]).max() <= 0.75 + 1e-12
+            assert np.abs(res.states[:, 5]).max() <= 0.3 + 1e-12
+            assert tiny.is_valid(res.states).all()
+    assert solved >= 3
+
+
+def test_headroom_problem_checks_and_validity():
+    problem = _problem(OPEN_5x5, (1, 1), (3, 3))
+    assert problem.with_headroom(0.0) is problem and problem.actuator_box() == []
+    for bad in (-0.1, float("nan"), 1.0):
+        with pytest.raises(ValueError, match="headroom must be in"):
+            problem.with_headroom(bad)
+    tight = problem.with_headroom(0.1)
+    assert problem.headroom == 0.0 and tight.headroom == 0.1  # a copy
+    assert [(i, round(lo, 9), round(hi, 9)) for i, lo, hi in tight.actuator_box()] == \
+        [(4, -0.9, 0.9), (5, -0.36, 0.36)]
+    steered = problem.start.copy()
+    steered[5] = 0.39  # full lock is 0.4 rad
+    assert problem.is_valid(steered[None])[0] and not tight.is_valid(steered[None])[0]
+    # the start itself may lie outside (a replan from a moving car): the problem is still made
+    moving = PlanningProblem(CAR, problem.maze, steered, problem.goal, CAR.goal_tolerance)
+    assert moving.with_headroom(0.1).headroom == 0.1
+    # the OMPL planners see the same test through their scalar collision hook
+    from planners.ompl_rrt import scalar_hooks
+    assert scalar_hooks(tight).collides(steered.tolist())
+    assert not scalar_hooks(tight).collides(problem.start.tolist())
+    assert scalar_hooks(tight).implementation.endswith("+headroom")
+
+    class NoActuators(type(CAR)):
+        actuator_limits = {}
+
+    bare = PlanningProblem(NoActuators(), problem.maze, problem.start, problem.goal, CAR.goal_tolerance)
+    with pytest.raises(ValueError, match="declares none"):
+        bare.with_headroom(0.1)
+    with pytest.raises(ValueError, match="headroom"):
+        make_planner("rrt-uniform", headroom=1.0)
