@@ -1,0 +1,143 @@
+"""Compare planner settings by how well their car paths survive execution, on validation maps.
+
+    python -m benchmarks.tune_tracking --scenario-file gen-val/scenarios.csv --seeds 2 \\
+        --variant m06=ditree,margin=0.06 --variant m06h10=ditree,margin=0.06,headroom=0.1 \\
+        --controllers mpc,pure-pursuit --levels 1,2 --perturbations 2
+
+Each variant plans every (scenario, seed) once in this process (one thread, variants interleaved
+on the same queries and seeds); every solved path is then executed on the same perturbed cars
+(``benchmarks.tracking.perturbation_seed``, as ``ditree-bench track`` draws them) with each
+controller at each perturbation level. It prints, per variant, how many queries were planned
+within the budget, the median planning time and the median of each path's closest approach to
+a wall, and per controller and level the share of runs that reached the goal, the collisions
+and the mean deviation from the planned path. The scenarios are the car's validation scenarios
+plus ``--scenario-file`` tables on validation maps; test maps and OOD suites are refused
+(settings are never chosen on them). ``ditree-bench track`` is the tool for results folders;
+this one skips the folder and the re-plan, so that settings can be compared quickly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections import defaultdict
+
+
+def plan_variants(variants: dict[str, tuple[str, dict]], scenarios, seeds: int, budget: float):
+    """``{label: [trial]}``: every (scenario, seed) planned by every variant."""
+    import torch
+
+    from benchmarks.trials import make_problem, trial_seed
+    from planners.base import make_planner, prepare_planner
+
+    torch.set_num_threads(1)
+    planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
+    out: dict[str, list[dict]] = defaultdict(list)
+    for sc in scenarios:
+        for k in range(seeds):
+            seed = trial_seed(sc.name, k)
+            for label, planner in planners.items():
+                problem = make_problem("car", sc, seed=seed)
+                prepare_planner(planner, problem)
+                t0 = time.perf_counter()
+                r = planner.plan(problem, budget, seed)
+                took = time.perf_counter() - t0
+                row = {"scenario": sc, "trial": k, "seed": seed, "problem": problem,
+                       "success": bool(r.success), "time_s": took}
+                if r.success:
+                    row.update(states=r.states, actions=r.actions,
+                               clearance=float(problem.clearance(r.states).min()))
+                out[label].append(row)
+                print(f"  {label:>10} {sc.name} #{k}: " + (f"planned in {took:.2f} s" if r.success
+                                                          else "no path"), flush=True)
+    return out
+
+
+def track_trials(rows: list[dict], controllers: list[str], levels: list[float], perturbations: int):
+    """Execute each solved trial: ``{(controller, level): [(reached, collided, mean dev)]}``."""
+    import numpy as np
+
+    from benchmarks.track_car import execute, make_controller
+    from benchmarks.tracking import perturbation_for, perturbation_seed
+
+    base = perturbation_for("car", {})
+    out: dict[tuple[str, float], list[tuple]] = defaultdict(list)
+    for row in rows:
+        if not row["success"]:
+            continue
+        for level in levels:
+            pert = base.scaled(level)
+            for i in range(perturbations):
+                pseed = perturbation_seed(row["scenario"].name, row["trial"], i)
+                for c in controllers:
+                    ex = execute(row["problem"], row["states"], row["actions"], pert.sample(pseed),
+                                 make_controller(c))
+                    out[(c, level)].append((ex.reached, ex.collided, float(np.mean(ex.deviation_m))))
+    return out
+
+
+def summarise(label: str, spec, rows: list[dict], tracked: dict, budget: float) -> list[str]:
+    solved = [r for r in rows if r["success"]]
+    med = statistics.median([r["time_s"] for r in solved]) if solved else float("nan")
+    clear = statistics.median([r["clearance"] for r in solved]) if solved else float("nan")
+    name, params = spec
+    lines = [f"\n=== {label}: {name} {params or '(defaults)'}",
+             f"    planned {len(solved)}/{len(rows)} within {budget:g} s; median planning time "
+             f"{med:.3f} s; median min clearance {clear:.3f} m",
+             f"    {'controller':<13} {'level':>5} {'runs':>5} {'reached':>12} {'collided':>8} {'mean dev [m]':>12}"]
+    for (c, level), runs in tracked.items():
+        n = len(runs)
+        reached = sum(r[0] for r in runs)
+        collided = sum(r[1] for r in runs)
+        dev = statistics.fmean(r[2] for r in runs) if runs else float("nan")
+        lines.append(f"    {c:<13} {level:>5g} {n:>5} {reached:>5} ({100 * reached / max(n, 1):4.1f} %)"
+                     f" {collided:>8} {dev:>12.4f}")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--variant", action="append", default=[], required=True,
+                   metavar="LABEL=PLANNER[,KEY=VALUE...]", help="a planner and settings (repeatable)")
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--budget", type=float, default=30.0)
+    p.add_argument("--controllers", default="mpc,pure-pursuit", metavar="LIST")
+    p.add_argument("--levels", default="1,2", metavar="LIST", help="perturbation levels (1 = the default)")
+    p.add_argument("--perturbations", type=int, default=2, metavar="N", help="perturbed cars per trial and level")
+    p.add_argument("--scenario-file", action="append", default=[],
+                   help="more scenarios (validation maps only), e.g. a generated validation split")
+    p.add_argument("--no-builtin", action="store_true", help="skip the car's validation scenarios")
+    args = p.parse_args(argv)
+    if args.seeds < 1 or not args.budget > 0 or args.perturbations < 1:
+        p.error("--seeds and --perturbations must be >= 1 and --budget > 0")
+
+    import onnxruntime  # noqa: F401  (imported before torch could be)
+
+    from benchmarks.profile_ditree import _variant
+    from benchmarks.track_car import CONTROLLERS
+    from benchmarks.tune_baselines import _parse_value, tuning_scenarios
+
+    controllers = [c for c in args.controllers.split(",") if c]
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad or not controllers:
+        p.error(f"unknown controller(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(CONTROLLERS)}")
+    try:
+        levels = [float(x) for x in args.levels.split(",") if x]
+        scenarios = tuning_scenarios("car", args.scenario_file, builtin=not args.no_builtin)
+        variants = dict(_variant(v, _parse_value) for v in args.variant)
+    except ValueError as exc:
+        p.error(str(exc))
+    if any(not lv >= 0 for lv in levels):
+        p.error("--levels must be numbers >= 0")
+    planned = plan_variants(variants, scenarios, args.seeds, args.budget)
+    print(f"\ncar, {len(scenarios)} scenarios x {args.seeds} seeds, budget {args.budget:g} s, one thread; "
+          f"{args.perturbations} perturbed car(s) per solved trial and level, the same for every variant")
+    for label, rows in planned.items():
+        tracked = track_trials(rows, controllers, levels, args.perturbations)
+        print("\n".join(summarise(label, variants[label], rows, tracked, args.budget)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
