@@ -24,8 +24,10 @@ import time
 from collections import defaultdict
 
 
-def plan_variants(variants: dict[str, tuple[str, dict]], scenarios, seeds: int, budget: float):
-    """``{label: [trial]}``: every (scenario, seed) planned by every variant."""
+def plan_and_track(variants: dict[str, tuple[str, dict]], scenarios, seeds: int, budget: float,
+                   controllers: list[str], levels: list[float], perturbations: int):
+    """``{label: [trial]}``: every (scenario, seed) planned by every variant, each solved path
+    executed at once (a long run killed part-way has printed what it measured so far)."""
     import torch
 
     from benchmarks.trials import make_problem, trial_seed
@@ -43,19 +45,24 @@ def plan_variants(variants: dict[str, tuple[str, dict]], scenarios, seeds: int, 
                 t0 = time.perf_counter()
                 r = planner.plan(problem, budget, seed)
                 took = time.perf_counter() - t0
-                row = {"scenario": sc, "trial": k, "seed": seed, "problem": problem,
-                       "success": bool(r.success), "time_s": took}
+                row = {"scenario": sc.name, "trial": k, "success": bool(r.success), "time_s": took,
+                       "runs": {}}
                 if r.success:
-                    row.update(states=r.states, actions=r.actions,
-                               clearance=float(problem.clearance(r.states).min()))
+                    row["clearance"] = float(problem.clearance(r.states).min())
+                    row["runs"] = track_path(problem, r.states, r.actions, sc.name, k, controllers,
+                                             levels, perturbations)
                 out[label].append(row)
-                print(f"  {label:>10} {sc.name} #{k}: " + (f"planned in {took:.2f} s" if r.success
+                runs = "; ".join(f"{c} L{lv:g}: {sum(x[0] for x in v)}/{len(v)} reached, "
+                                 f"{sum(x[1] for x in v)} collided" for (c, lv), v in row["runs"].items())
+                print(f"  {label:>10} {sc.name} #{k}: " + (f"planned in {took:.2f} s; {runs}" if r.success
                                                           else "no path"), flush=True)
     return out
 
 
-def track_trials(rows: list[dict], controllers: list[str], levels: list[float], perturbations: int):
-    """Execute each solved trial: ``{(controller, level): [(reached, collided, mean dev)]}``."""
+def track_path(problem, states, actions, scenario: str, trial: int, controllers: list[str],
+               levels: list[float], perturbations: int) -> dict[tuple[str, float], list[tuple]]:
+    """Execute one path: ``{(controller, level): [(reached, collided, mean deviation)]}``, on the
+    perturbed cars ``ditree-bench track`` draws for (scenario, trial)."""
     import numpy as np
 
     from benchmarks.track_car import execute, make_controller
@@ -63,30 +70,31 @@ def track_trials(rows: list[dict], controllers: list[str], levels: list[float], 
 
     base = perturbation_for("car", {})
     out: dict[tuple[str, float], list[tuple]] = defaultdict(list)
-    for row in rows:
-        if not row["success"]:
-            continue
-        for level in levels:
-            pert = base.scaled(level)
-            for i in range(perturbations):
-                pseed = perturbation_seed(row["scenario"].name, row["trial"], i)
-                for c in controllers:
-                    ex = execute(row["problem"], row["states"], row["actions"], pert.sample(pseed),
-                                 make_controller(c))
-                    out[(c, level)].append((ex.reached, ex.collided, float(np.mean(ex.deviation_m))))
+    for level in levels:
+        pert = base.scaled(level)
+        for i in range(perturbations):
+            pseed = perturbation_seed(scenario, trial, i)
+            for c in controllers:
+                ex = execute(problem, states, actions, pert.sample(pseed), make_controller(c))
+                out[(c, level)].append((ex.reached, ex.collided, float(np.mean(ex.deviation_m))))
     return out
 
 
-def summarise(label: str, spec, rows: list[dict], tracked: dict, budget: float) -> list[str]:
+def summarise(label: str, spec, rows: list[dict], budget: float) -> list[str]:
     solved = [r for r in rows if r["success"]]
     med = statistics.median([r["time_s"] for r in solved]) if solved else float("nan")
     clear = statistics.median([r["clearance"] for r in solved]) if solved else float("nan")
+    tracked: dict[tuple[str, float], list[tuple]] = defaultdict(list)
+    for r in solved:
+        for key, runs in r["runs"].items():
+            tracked[key] += runs
     name, params = spec
     lines = [f"\n=== {label}: {name} {params or '(defaults)'}",
              f"    planned {len(solved)}/{len(rows)} within {budget:g} s; median planning time "
              f"{med:.3f} s; median min clearance {clear:.3f} m",
-             f"    {'controller':<13} {'level':>5} {'runs':>5} {'reached':>12} {'collided':>8} {'mean dev [m]':>12}"]
-    for (c, level), runs in tracked.items():
+             f"    {'controller':<13} {'level':>5} {'runs':>5} {'reached':>12} {'collided':>8} "
+             f"{'mean dev [m]':>12}"]
+    for (c, level), runs in sorted(tracked.items()):
         n = len(runs)
         reached = sum(r[0] for r in runs)
         collided = sum(r[1] for r in runs)
@@ -104,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=float, default=30.0)
     p.add_argument("--controllers", default="mpc,pure-pursuit", metavar="LIST")
     p.add_argument("--levels", default="1,2", metavar="LIST", help="perturbation levels (1 = the default)")
-    p.add_argument("--perturbations", type=int, default=2, metavar="N", help="perturbed cars per trial and level")
+    p.add_argument("--perturbations", type=int, default=2, metavar="N",
+                   help="perturbed cars per trial and level")
     p.add_argument("--scenario-file", action="append", default=[],
                    help="more scenarios (validation maps only), e.g. a generated validation split")
     p.add_argument("--no-builtin", action="store_true", help="skip the car's validation scenarios")
@@ -121,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     controllers = [c for c in args.controllers.split(",") if c]
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad or not controllers:
-        p.error(f"unknown controller(s) {', '.join(bad) or '(none given)'}; choose from {', '.join(CONTROLLERS)}")
+        p.error(f"unknown controller(s) {', '.join(bad) or '(none given)'}; "
+                f"choose from {', '.join(CONTROLLERS)}")
     try:
         levels = [float(x) for x in args.levels.split(",") if x]
         scenarios = tuning_scenarios("car", args.scenario_file, builtin=not args.no_builtin)
@@ -130,12 +140,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(exc))
     if any(not lv >= 0 for lv in levels):
         p.error("--levels must be numbers >= 0")
-    planned = plan_variants(variants, scenarios, args.seeds, args.budget)
+    planned = plan_and_track(variants, scenarios, args.seeds, args.budget, controllers, levels,
+                             args.perturbations)
     print(f"\ncar, {len(scenarios)} scenarios x {args.seeds} seeds, budget {args.budget:g} s, one thread; "
           f"{args.perturbations} perturbed car(s) per solved trial and level, the same for every variant")
     for label, rows in planned.items():
-        tracked = track_trials(rows, controllers, levels, args.perturbations)
-        print("\n".join(summarise(label, variants[label], rows, tracked, args.budget)), flush=True)
+        print("\n".join(summarise(label, variants[label], rows, args.budget)), flush=True)
     return 0
 
 
