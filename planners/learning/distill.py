@@ -95,10 +95,11 @@ def training_scenarios(robot: str, maps: int, train_maze: int, seed: int, workdi
         write_batch(out, batch, rows)
     else:
         (out / "maps").mkdir(parents=True)
-    train = Maze.load(builtin_map_path(TRAIN_MAP), name=TRAIN_MAP)
+    model = get_robot(robot)
+    train = Maze.load(builtin_map_path(TRAIN_MAP), cell_size=model.cell_size, name=TRAIN_MAP)  # the ant: 4 m
     (out / "maps" / f"{TRAIN_MAP}.csv").write_text(builtin_map_path(TRAIN_MAP).read_text())
     rng = np.random.default_rng([seed, 7])
-    extra = [draw_scenario(train, get_robot(robot), rng, name=f"train-{k:03d}") for k in range(train_maze)]
+    extra = [draw_scenario(train, model, rng, name=f"train-{k:03d}") for k in range(train_maze)]
     table = out / "scenarios.csv"
     lines = table.read_text().splitlines() if table.is_file() else [
         "scenario_name,maze_name,start_row,start_col,start_deg,goal_row,goal_col"]
