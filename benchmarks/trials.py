@@ -84,6 +84,26 @@ def trial_seed(scenario: str, trial: int) -> int:
     return zlib.crc32(f"{scenario}#{trial}".encode()) & 0x7FFFFFFF
 
 
+def interleaved(robot: str, variants: Mapping[str, tuple[str, dict]], scenarios, seeds: int):
+    """Planner variants interleaved trial by trial, for tuning tools that plan in one process:
+    yields ``(label, planner, scenario, k, seed, problem)`` for every scenario, seed index ``k``
+    and variant, the planner prepared on its problem (one thread; every variant plans the same
+    queries with the same seeds)."""
+    import torch
+
+    from planners.base import make_planner, prepare_planner
+
+    torch.set_num_threads(1)
+    planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
+    for sc in scenarios:
+        for k in range(seeds):
+            seed = trial_seed(sc.name, k)
+            for label, planner in planners.items():
+                problem = make_problem(robot, sc, seed=seed)
+                prepare_planner(planner, problem)
+                yield label, planner, sc, k, seed, problem
+
+
 def kill_grace(budget_s: float) -> float:
     """Time past the budget before a trial is hard-killed: max(5 s, 10 % of the budget)."""
     return max(5.0, 0.1 * float(budget_s))

@@ -32,30 +32,20 @@ def best_at(history: list, t: float) -> float:
 def run_variants(robot: str, variants: dict[str, tuple[str, dict]], scenarios, seeds: int,
                  budget: float) -> dict[str, list[dict]]:
     """Plan every (scenario, seed) with every variant; one row per trial and variant."""
-    import torch
+    from benchmarks.trials import interleaved
 
-    from benchmarks.trials import make_problem, trial_seed
-    from planners.base import make_planner, prepare_planner
-
-    torch.set_num_threads(1)
-    planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
     out: dict[str, list[dict]] = defaultdict(list)
-    for sc in scenarios:
-        for k in range(seeds):
-            seed = trial_seed(sc.name, k)
-            for label, planner in planners.items():
-                problem = make_problem(robot, sc, seed=seed)
-                prepare_planner(planner, problem)
-                r = planner.plan(problem, budget, seed)
-                history = [list(map(float, h)) for h in r.cost_history]
-                if r.success and not history:  # a planner that stops at its first solution
-                    history = [[r.time_to_solution_s, r.path_duration_s]]
-                out[label].append({"scenario": sc.name, "seed": seed, "success": r.success,
-                                   "tts": r.time_to_solution_s, "history": history,
-                                   "metric": r.cost_metric or "duration_s"})
-                print(f"  {label:>12} {sc.name} seed {seed}: " + (
-                    f"first {history[0][1]:.2f} at {history[0][0]:.3f} s, best {history[-1][1]:.2f}"
-                    if history else "no solution"), flush=True)
+    for label, planner, sc, _k, seed, problem in interleaved(robot, variants, scenarios, seeds):
+        r = planner.plan(problem, budget, seed)
+        history = [list(map(float, h)) for h in r.cost_history]
+        if r.success and not history:  # a planner that stops at its first solution
+            history = [[r.time_to_solution_s, r.path_duration_s]]
+        out[label].append({"scenario": sc.name, "seed": seed, "success": r.success,
+                           "tts": r.time_to_solution_s, "history": history,
+                           "metric": r.cost_metric or "duration_s"})
+        print(f"  {label:>12} {sc.name} seed {seed}: " + (
+            f"first {history[0][1]:.2f} at {history[0][0]:.3f} s, best {history[-1][1]:.2f}"
+            if history else "no solution"), flush=True)
     return out
 
 

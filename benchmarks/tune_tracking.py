@@ -28,34 +28,24 @@ def plan_and_track(variants: dict[str, tuple[str, dict]], scenarios, seeds: int,
                    controllers: list[str], levels: list[float], perturbations: int):
     """``{label: [trial]}``: every (scenario, seed) planned by every variant, each solved path
     executed at once (a long run killed part-way has printed what it measured so far)."""
-    import torch
+    from benchmarks.trials import interleaved
 
-    from benchmarks.trials import make_problem, trial_seed
-    from planners.base import make_planner, prepare_planner
-
-    torch.set_num_threads(1)
-    planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
     out: dict[str, list[dict]] = defaultdict(list)
-    for sc in scenarios:
-        for k in range(seeds):
-            seed = trial_seed(sc.name, k)
-            for label, planner in planners.items():
-                problem = make_problem("car", sc, seed=seed)
-                prepare_planner(planner, problem)
-                t0 = time.perf_counter()
-                r = planner.plan(problem, budget, seed)
-                took = time.perf_counter() - t0
-                row = {"scenario": sc.name, "trial": k, "success": bool(r.success), "time_s": took,
-                       "runs": {}}
-                if r.success:
-                    row["clearance"] = float(problem.clearance(r.states).min())
-                    row["runs"] = track_path(problem, r.states, r.actions, sc.name, k, controllers,
-                                             levels, perturbations)
-                out[label].append(row)
-                runs = "; ".join(f"{c} L{lv:g}: {sum(x[0] for x in v)}/{len(v)} reached, "
-                                 f"{sum(x[1] for x in v)} collided" for (c, lv), v in row["runs"].items())
-                print(f"  {label:>10} {sc.name} #{k}: " + (f"planned in {took:.2f} s; {runs}" if r.success
-                                                          else "no path"), flush=True)
+    for label, planner, sc, k, seed, problem in interleaved("car", variants, scenarios, seeds):
+        t0 = time.perf_counter()
+        r = planner.plan(problem, budget, seed)
+        took = time.perf_counter() - t0
+        row = {"scenario": sc.name, "trial": k, "success": bool(r.success), "time_s": took,
+               "runs": {}}
+        if r.success:
+            row["clearance"] = float(problem.clearance(r.states).min())
+            row["runs"] = track_path(problem, r.states, r.actions, sc.name, k, controllers,
+                                     levels, perturbations)
+        out[label].append(row)
+        runs = "; ".join(f"{c} L{lv:g}: {sum(x[0] for x in v)}/{len(v)} reached, "
+                         f"{sum(x[1] for x in v)} collided" for (c, lv), v in row["runs"].items())
+        print(f"  {label:>10} {sc.name} #{k}: " + (f"planned in {took:.2f} s; {runs}" if r.success
+                                                  else "no path"), flush=True)
     return out
 
 
