@@ -147,8 +147,8 @@ class PlanningProblem:
     def with_headroom(self, headroom: float) -> PlanningProblem:
         """This problem with every valid state inside the middle ``1 - headroom`` of each
         actuator state's range (a copy; ``self`` if the headroom is already that). The start may
-        lie outside (a replan from a moving robot); an edge is valid once its states are back
-        inside. ValueError
+        lie outside (a replan from a moving robot); every state after it is checked, so an edge
+        from it must be back inside from its first step. ValueError
         for a robot without actuator states or a headroom outside [0, 1)."""
         if float(headroom) == self.headroom:
             return self
