@@ -20,7 +20,7 @@ from ..registration import ANT_MAX_STEPS
 from ..scenarios import TRAIN_MAP
 from . import dataset as ds
 from .ant_gait import GaitParams
-from .ant_rollout import AntEpisode, AntExpertConfig, AntReport, generate
+from .ant_rollout import AntEpisode, AntExpertConfig, AntReport, generate, plan_episode
 
 CHUNK = 16   # the ant's action chunk (pred_horizon): an episode of T steps gives T - 16 + 1 windows
 
@@ -84,21 +84,24 @@ class AntDatasetStats:
 
     @classmethod
     def from_episodes(cls, episodes) -> AntDatasetStats:
-        """Collect from ``(states[T+1, 29], actions[T, 8], outcome)`` triples."""
+        """Collect from ``(states[T+1, 29], actions[T, 8], outcome)`` triples, or quadruples whose
+        fourth item says whether the episode is on the map the coverage panel draws (episodes on
+        generated maps count everywhere else but not in ``xy``)."""
         L, out, v, z, up, xy, act = [], [], [], [], [], [], []
-        for states, actions, outcome in episodes:
+        for states, actions, outcome, *on_map in episodes:
             s = np.asarray(states, dtype=np.float64)
             L.append(len(actions))
             out.append(outcome)
             v.append(np.hypot(s[1:, NQ], s[1:, NQ + 1]).astype(np.float32))
             z.append(s[:, 2].astype(np.float32))
             up.append(AntRobot.up_z(s).astype(np.float32))
-            xy.append(s[:, :2].astype(np.float32))
+            if not on_map or on_map[0]:
+                xy.append(s[:, :2].astype(np.float32))
             act.append(np.asarray(actions, dtype=np.float32))
         if not L:
             raise ValueError("no episodes")
         return cls(np.asarray(L), out, np.concatenate(v), np.concatenate(z), np.concatenate(up),
-                   np.concatenate(xy), np.concatenate(act))
+                   np.concatenate(xy) if xy else np.zeros((0, 2), np.float32), np.concatenate(act))
 
     @property
     def steps(self) -> int:
@@ -197,7 +200,8 @@ def generate_ant_dataset(episodes: int, seed: int = 0, dataset_id: str | None = 
                          max_steps: int = ANT_MAX_STEPS, batch_size: int = 64,
                          stats_dir: str | Path | None = None, progress: bool = False,
                          params: GaitParams | None = None,
-                         config: AntExpertConfig | None = None) -> tuple[Path, str]:
+                         config: AntExpertConfig | None = None, maps: list[dict] | None = None,
+                         generated: dict | None = None, env=None) -> tuple[Path, str]:
     """Simulate expert episodes and write them as a Minari dataset (all or nothing).
 
     Args:
@@ -212,6 +216,14 @@ def generate_ant_dataset(episodes: int, seed: int = 0, dataset_id: str | None = 
         stats_dir: also write ``stats.txt`` / ``stats.png`` here.
         progress: show a progress bar.
         params, config: gait (default: the shipped tuned file) and the rest.
+        maps: the episodes spread over several maps, as ``ditree-dataset``'s map plan gives them
+            (``[{"maze", "name", "episodes", "seed", "spec"}]``, ``spec`` the
+            :class:`~ditree_envs.procedural.MapSpec` of a generated map or None for ``map_name``);
+            their episodes must add up to ``episodes``. Default: every episode on ``map_name``.
+            An episode on a generated map records ``map_family``, ``map_seed`` and ``map_index``
+            (the training loader regenerates its map from them).
+        generated: stored under the dataset's ``"ditree"`` metadata as ``generated_maps``.
+        env: the env spec stored for ``recover_environment()`` (default: ``map_name``'s env).
 
     Returns:
         The dataset's folder and the statistics text (also in ``<folder>/stats/stats.txt``).
@@ -225,6 +237,10 @@ def generate_ant_dataset(episodes: int, seed: int = 0, dataset_id: str | None = 
     maze = Maze.load(map_name, cell_size=ANT.cell_size, name=Path(map_name).stem)
     if Path(map_name).suffix:
         map_name = str(Path(map_name).resolve())
+    if maps is None:
+        maps = [{"maze": maze, "name": map_name, "episodes": episodes, "seed": seed, "spec": None}]
+    if sum(m["episodes"] for m in maps) != episodes:
+        raise ValueError(f"the maps' episodes add up to {sum(m['episodes'] for m in maps)}, not {episodes}")
     dataset_id = dataset_id or ds.default_dataset_id("ant", map_name)
     ds.validate_dataset_id(dataset_id)
     final = ds.datasets_root() / dataset_id
@@ -233,6 +249,8 @@ def generate_ant_dataset(episodes: int, seed: int = 0, dataset_id: str | None = 
                                     f"pass --force (force=True) to overwrite it")
     params = params or GaitParams.load()
     config = replace(config or AntExpertConfig(), action_noise=float(noise))
+    for m in maps:   # a map without start/goal pairs fails here, before anything is simulated
+        plan_episode(m["maze"], config, m["seed"], 0, max_steps)
     report = AntReport()
     collected: list = []
     bar = None
@@ -244,37 +262,49 @@ def generate_ant_dataset(episodes: int, seed: int = 0, dataset_id: str | None = 
 
     def batches():
         index = 0
-        for batch in generate(maze, episodes, seed, params, config, max_steps, batch_size, report=report):
-            out = []
-            for ep in batch:
-                s, a = ep.clean(config.cut_margin)
-                collected.append((s, a, ep.outcome))
-                out.append((ant_episode_buffer(ep, maze, index, config.cut_margin),
-                            ant_episode_metadata(ep, map_name, config.cut_margin)))
-                index += 1
-            if bar is not None:
-                bar.update(len(out))
-                bar.set_postfix(success=f"{report.rate('success'):.2f}", flip=f"{report.rate('flip'):.2f}",
-                                refresh=False)
-            yield out
+        for m in maps:
+            part = AntReport()
+            extra_meta = {} if m["spec"] is None else {
+                "map_family": m["spec"].family, "map_seed": int(m["spec"].seed),
+                "map_index": int(m["spec"].index)}
+            for batch in generate(m["maze"], m["episodes"], m["seed"], params, config, max_steps,
+                                  batch_size, report=part):
+                out = []
+                for ep in batch:
+                    s, a = ep.clean(config.cut_margin)
+                    collected.append((s, a, ep.outcome, m["spec"] is None))
+                    out.append((ant_episode_buffer(ep, m["maze"], index, config.cut_margin),
+                                {**ant_episode_metadata(ep, m["name"], config.cut_margin), **extra_meta}))
+                    index += 1
+                if bar is not None:
+                    bar.update(len(out))
+                    bar.set_postfix(success=f"{part.rate('success'):.2f}", flip=f"{part.rate('flip'):.2f}",
+                                    refresh=False)
+                yield out
+            report.merge(part)
 
     holder: dict = {}
 
     def extra() -> dict:
         holder["report"] = {**report.as_dict(), "wall_time_s": time.perf_counter() - t0}
-        return {"generator": "ditree_envs.experts.ant_expert", "robot": "ant", "map_name": map_name,
+        meta = {"generator": "ditree_envs.experts.ant_expert", "robot": "ant", "map_name": map_name,
                 "seed": seed, "episodes": episodes, "max_steps": max_steps, "batch_size": batch_size,
                 "config": asdict(config), "params": asdict(params), "report": holder["report"]}
+        if generated is not None:
+            meta["generated_maps"] = generated
+        return meta
 
     def finalize(folder: Path) -> None:
         holder["stats"] = AntDatasetStats.from_episodes(collected)
         holder["stats"].write(folder / "stats", maze, dataset_id, holder["report"])
 
+    n_generated = sum(m["spec"] is not None for m in maps)
+    where = map_name if not n_generated else f"{n_generated} generated maps and {map_name}"
     try:
         path = ds.write_dataset(
-            dataset_id, batches(), ds.env_spec("AntMaze", map_name), force=force,
+            dataset_id, batches(), env or ds.env_spec("AntMaze", map_name), force=force,
             algorithm_name="ditree ant expert: cell-path waypoints + CPG trot with PD",
-            description=(f"{episodes} expert AntMaze episodes on {map_name}, seed {seed}, action noise "
+            description=(f"{episodes} expert AntMaze episodes on {where}, seed {seed}, action noise "
                          f"{noise}: BFS cell path with noisy waypoints, a CPG trot gait with joint PD "
                          "steered in the torso's yaw frame (ditree_envs/experts/ant_expert.py); "
                          "episodes end within "

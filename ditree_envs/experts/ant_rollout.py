@@ -385,6 +385,19 @@ class AntReport:
     def rate(self, outcome: str) -> float:
         return self.outcomes[outcome] / self.attempts if self.attempts else 0.0
 
+    def merge(self, other: AntReport) -> None:
+        """Add another run's counts (one map's, when a dataset spans several maps)."""
+        self.attempts += other.attempts
+        self.outcomes.update(other.outcomes)
+        self.kept += other.kept
+        self.steps += other.steps
+        self.dropped.update(other.dropped)
+        self.cut += other.cut
+        self.sim_steps += other.sim_steps
+        self.planar_speed_sum += other.planar_speed_sum
+        self.path_speed += other.path_speed
+        self.success_steps += other.success_steps
+
     def as_dict(self) -> dict:
         n = max(self.attempts, 1)
         return {"attempts": self.attempts, "kept": self.kept, "steps": self.steps, "cut": self.cut,

@@ -295,13 +295,7 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
                 "seed": args.seed, "episodes": args.episodes, "max_steps": args.max_steps,
                 "batch_size": args.batch_size, "config": asdict(config), "report": held["report"]}
         if generated:
-            meta["generated_maps"] = {
-                "families": args.families.split(","), "map_seeds": list(_parse_seed_range(args.map_seeds)),
-                "size": args.size, "map_share": args.map_share,
-                "episodes_on_map": sum(m["episodes"] for m in maps if m["spec"] is None),
-                "maps": [{"name": m["name"], "family": m["spec"].family, "seed": m["spec"].seed,
-                          "index": m["spec"].index, "width": m["spec"].width, "height": m["spec"].height,
-                          "episodes": m["episodes"]} for m in maps if m["spec"] is not None]}
+            meta["generated_maps"] = generated_maps_metadata(args, maps)
         return meta
 
     def finalize(folder: Path) -> None:
@@ -332,6 +326,16 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
     return 0
 
 
+def generated_maps_metadata(args: argparse.Namespace, maps: list[dict]) -> dict:
+    """The dataset metadata ``"ditree" -> "generated_maps"`` of a ``--families`` run."""
+    return {"families": args.families.split(","), "map_seeds": list(_parse_seed_range(args.map_seeds)),
+            "size": args.size, "map_share": args.map_share,
+            "episodes_on_map": sum(m["episodes"] for m in maps if m["spec"] is None),
+            "maps": [{"name": m["name"], "family": m["spec"].family, "seed": m["spec"].seed,
+                      "index": m["spec"].index, "width": m["spec"].width, "height": m["spec"].height,
+                      "episodes": m["episodes"]} for m in maps if m["spec"] is not None]}
+
+
 def _merge_report(total, part) -> None:
     total.attempts += part.attempts
     total.kept += part.kept
@@ -359,19 +363,26 @@ def _procedural_env_spec(prefix: str, families: list[str], maps: list[dict]):
 
 
 def run_ant(args: argparse.Namespace) -> int:
-    """``ditree-dataset ant``: the ant spec's expert hook."""
+    """``ditree-dataset ant``: the ant spec's expert hook (``--families`` spreads the episodes over
+    generated maps, :func:`map_plan`, as for the car)."""
     from . import dataset as ds
     from .ant_expert import generate_ant_dataset
 
-    if args.families is not None:
-        raise CliError("--families (generated maps) is implemented for the car and point experts, "
-                       "not yet for the ant's")
+    generated = args.families is not None
+    maps = generated_meta = env = None
+    dataset_id = args.dataset_id
+    if generated:
+        maps = map_plan(args, "ant", get_robot("ant").make_robot().cell_size)
+        generated_meta = generated_maps_metadata(args, maps)
+        env = _procedural_env_spec("AntMaze", args.families.split(","), maps)
+        dataset_id = dataset_id or "ditree/antmaze-generated-expert-v0"
     try:
         path, text = generate_ant_dataset(
-            args.episodes, seed=args.seed, dataset_id=args.dataset_id, force=args.force,
+            args.episodes, seed=args.seed, dataset_id=dataset_id, force=args.force,
             noise=args.noise, map_name=args.map, max_steps=args.max_steps, batch_size=args.batch_size,
-            stats_dir=args.stats_dir, progress=not args.no_progress)
-    except (ds.DatasetError, ValueError, RuntimeError) as exc:
+            stats_dir=args.stats_dir, progress=not args.no_progress, maps=maps,
+            generated=generated_meta, env=env)
+    except (ds.DatasetError, MapError, ValueError, RuntimeError) as exc:
         raise CliError(str(exc)) from None
     print(text, end="")
     print(f"wrote {path.relative_to(ds.datasets_root())} to {path}; statistics in {path / 'stats'}")

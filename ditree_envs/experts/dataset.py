@@ -174,6 +174,36 @@ def car_episode_metadata(ep: CarEpisode, map_name: str) -> dict:
     return meta
 
 
+def dataset_mazes(dataset, cell_size: float) -> tuple[Maze, list[Maze]]:
+    """The map a Minari dataset was made on (its ditree metadata's ``map_name``, else the env
+    spec's ``maze_map``) and the map of each episode, at ``cell_size``: that map, or for an
+    episode on a generated map (a ``--families`` dataset) the map its ``generated_maps`` entry
+    regenerates (:func:`ditree_envs.procedural.generate_map`).
+
+    Raises:
+        ValueError: the dataset does not name its map.
+    """
+    meta = dataset.storage.metadata.get("ditree") or {}
+    map_name = meta.get("map_name")
+    if map_name is None:
+        spec = dataset.env_spec
+        map_name = (spec.kwargs or {}).get("maze_map") if spec is not None else None
+    if map_name is None:
+        raise ValueError("the dataset does not say which map it was made on (metadata 'ditree' -> "
+                         "'map_name')")
+    maze = Maze.load(map_name, cell_size=cell_size)
+    generated = meta.get("generated_maps")
+    if not generated:
+        return maze, [maze] * dataset.total_episodes
+    from ..procedural import generate_map
+
+    size = generated.get("size")
+    mazes = {m["name"]: generate_map(m["family"], int(m["seed"]), int(m["index"]), size)[0].scaled(cell_size)
+             for m in generated["maps"]}
+    names = [e.get("map_name") for e in dataset.storage.get_episode_metadata(range(dataset.total_episodes))]
+    return maze, [mazes.get(n, maze) for n in names]
+
+
 # --- writing ---------------------------------------------------------------------------------
 @contextlib.contextmanager
 def _minari_root(path: Path) -> Iterator[None]:

@@ -185,27 +185,12 @@ def _block(name: str, x: np.ndarray, edges: np.ndarray, limit: float | None = No
 
 def dataset_stats(dataset) -> tuple[DatasetStats, Maze, dict]:
     """Statistics of a loaded Minari car dataset; also its maze and the generator metadata."""
-    meta = dataset.storage.metadata.get("ditree") or {}
-    map_name = meta.get("map_name")
-    if map_name is None:
-        spec = dataset.env_spec
-        map_name = (spec.kwargs or {}).get("maze_map") if spec is not None else None
-    if map_name is None:
-        raise ValueError("the dataset does not say which map it was made on")
-    maze = Maze.load(map_name, cell_size=CAR.cell_size)
-    generated = meta.get("generated_maps")
-    if not generated:
-        stats = DatasetStats.from_episodes(((ep.observations["state"], ep.actions)
-                                            for ep in dataset.iterate_episodes()), maze)
-        return stats, maze, meta
-    from ..procedural import generate_map
+    from .dataset import dataset_mazes
 
-    size = generated.get("size")
-    mazes = {m["name"]: generate_map(m["family"], int(m["seed"]), int(m["index"]), size)[0].scaled(
-        CAR.cell_size) for m in generated["maps"]}
-    names = [e.get("map_name") for e in dataset.storage.get_episode_metadata(range(dataset.total_episodes))]
-    stats = DatasetStats.from_episodes(((ep.observations["state"], ep.actions, mazes.get(n, maze))
-                                        for ep, n in zip(dataset.iterate_episodes(), names)), maze)
+    meta = dataset.storage.metadata.get("ditree") or {}
+    maze, mazes = dataset_mazes(dataset, CAR.cell_size)
+    stats = DatasetStats.from_episodes(((ep.observations["state"], ep.actions, m)
+                                        for ep, m in zip(dataset.iterate_episodes(), mazes)), maze)
     return stats, maze, meta
 
 

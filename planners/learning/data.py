@@ -7,9 +7,10 @@ and ``actions[T, m]``. Two dataset layouts are read: the car's (observations ``s
 ``desired_goal``, ``local_map``: the state is ``achieved_goal`` followed by ``observation``, or
 ``observation`` alone where it already holds the whole state, as gymnasium-robotics' PointMaze's does).
 For a robot whose policy works in its yaw frame (the ant, :mod:`planners.learning.features`) the
-map and the relative goal are recomputed from the states on the dataset's map (its ditree
-metadata's ``map_name``), exactly as the sampler computes them at planning time. Every step ``t = 0 .. T-1``
-gives one sample:
+map and the relative goal are recomputed from the states on the episode's map (its dataset's ditree
+metadata's ``map_name``, or the generated map an episode of a ``--families`` dataset names),
+exactly as the sampler computes them at planning time. Every step ``t = 0 .. T-1`` gives one
+sample:
 
     * the local map, the robot features (:mod:`planners.learning.features`) and the relative
       goal at ``t``;
@@ -92,10 +93,11 @@ def load_minari_episodes(dataset_id: str, robot: str = "car") -> list[Episode]:
     except Exception as e:
         raise FileNotFoundError(f"Minari dataset {dataset_id!r} could not be loaded ({e}); create it with "
                                 f"`ditree-dataset {robot}` or set MINARI_DATASETS_PATH") from e
-    maze = _dataset_maze(ds, dataset_id, features) if features.yaw_frame else None
+    mazes = _dataset_mazes(ds, dataset_id, features) if features.yaw_frame else None
     episodes = []
-    for ep in ds.iterate_episodes():
-        state, goal, local_map = _episode_arrays(ep.observations, dataset_id, features, maze)
+    for i, ep in enumerate(ds.iterate_episodes()):
+        state, goal, local_map = _episode_arrays(ep.observations, dataset_id, features,
+                                                 None if mazes is None else mazes[i])
         if len(ep.actions) == 0:
             continue
         if ep.rewards is not None and len(ep.rewards) and float(ep.rewards[-1]) < 0:
@@ -106,16 +108,16 @@ def load_minari_episodes(dataset_id: str, robot: str = "car") -> list[Episode]:
     return episodes
 
 
-def _dataset_maze(ds, dataset_id: str, features: RobotFeatures):
-    """The maze a dataset was recorded on, from its ditree metadata, at the robot's cell size."""
-    from ditree_envs.maze import Maze
+def _dataset_mazes(ds, dataset_id: str, features: RobotFeatures) -> list:
+    """The maze each episode of a dataset was recorded on, from its ditree metadata, at the robot's
+    cell size (the dataset's map, or an episode's generated map, regenerated from its seed)."""
+    from ditree_envs.experts.dataset import dataset_mazes
 
     meta = ds.storage.metadata.get("ditree") or {}
-    name = meta.get("map_name")
-    if not name:
+    if not meta.get("map_name"):
         raise KeyError(f"dataset {dataset_id!r} does not record its map (metadata 'ditree' -> 'map_name'), "
                        f"which the {features.robot}'s policy inputs are recomputed on")
-    return Maze.load(name, cell_size=features.robot_object().cell_size)
+    return dataset_mazes(ds, features.robot_object().cell_size)[1]
 
 
 class ChunkDataset:
