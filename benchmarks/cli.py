@@ -269,7 +269,7 @@ def cmd_run(args) -> int:
     params = _planner_params(args.param, planners)
 
     _check_problems(args.robot, scenarios)
-    probes = probe_planners(planners, params, plugins, workers=args.workers)
+    probes = probe_planners(planners, params, plugins, workers=args.workers, robot=args.robot)
     usable, planner_params = [], {}
     for name in planners:
         pr = probes[name]

@@ -60,10 +60,11 @@ class ProbeResult:
 
 
 def probe_planners(names: list[str], params: dict[str, dict], plugins: tuple[str, ...] = (),
-                   workers: int = 1) -> dict[str, ProbeResult]:
+                   workers: int = 1, robot: str = "") -> dict[str, ProbeResult]:
     """Build each planner once in a throw-away process: finds missing optional dependencies
-    without importing them into the harness, and reads the parameters each one runs with."""
-    specs = [TrialSpec("", n, None, 0, 0, 1.0, 1.0, dict(params.get(n, {})), tuple(plugins),
+    without importing them into the harness, and reads the parameters each one runs with. With
+    ``robot``, also checks that the settings can plan for it (:func:`planners.base.check_planner`)."""
+    specs = [TrialSpec(robot, n, None, 0, 0, 1.0, 1.0, dict(params.get(n, {})), tuple(plugins),
                        setup_timeout_s=120.0) for n in names]
     out: dict[str, ProbeResult] = {}
 

@@ -127,10 +127,12 @@ def _child_main(conn, lifeline, spec: TrialSpec, log_path: str | None, mode: str
     stage = "setup"
     try:
         load_plugins(spec.plugins)
-        from planners.base import make_planner, prepare_planner
+        from planners.base import check_planner, make_planner, prepare_planner
         marks["imported"] = time.monotonic()
         if mode == "probe":
             planner = make_planner(spec.planner, **spec.params)
+            if spec.robot:
+                check_planner(planner, spec.robot)
             conn.send({"kind": "probe", "params": planner_params(planner, spec.params),
                        "module": type(planner).__module__})
             return

@@ -132,7 +132,9 @@ class Planner(Protocol):
     A planner with a one-off set-up that does not depend on the query (loading a policy network)
     may also define ``prepare(problem) -> None``. It is optional: the harness calls it, where it
     exists, before the planning clock and the kill clock start, and records its time as set-up;
-    ``plan`` must do the same set-up itself when ``prepare`` was not called.
+    ``plan`` must do the same set-up itself when ``prepare`` was not called. It may define
+    ``check_robot(robot_name) -> None`` too, raising ValueError for settings that cannot plan for
+    that robot (:func:`check_planner`).
     """
 
     name: str
@@ -143,6 +145,23 @@ class Planner(Protocol):
 
 #: The objectives an anytime planner's ``cost_history`` may measure (:attr:`PlanResult.cost_metric`).
 COST_METRICS = ("duration_s", "length_m")
+
+
+def check_planner(planner: Any, robot: str) -> None:
+    """Raise ValueError, naming the setting, if ``planner``'s settings cannot plan for ``robot``
+    (a registry name); the harness calls it once per planner before any trial, so a bad
+    combination is one clear error instead of a crashed row per trial. It checks what every
+    planner's config may hold (a ``headroom`` needs the robot's ``actuator_limits``), then the
+    planner's own ``check_robot(robot)`` where it has one."""
+    from ditree_envs.problem import actuator_limits
+
+    headroom = getattr(getattr(planner, "cfg", None), "headroom", 0.0) or 0.0
+    if headroom > 0 and not actuator_limits(get_robot(robot).make_robot()):
+        raise ValueError(f"headroom={headroom:g} needs actuator states with limits, and robot {robot!r} "
+                         f"declares none (its 'actuator_limits'); plan it with headroom=0")
+    hook = getattr(planner, "check_robot", None)
+    if hook is not None:
+        hook(robot)
 
 
 def prepare_planner(planner: Any, problem: PlanningProblem) -> float:

@@ -178,7 +178,7 @@ class AntDatasetStats:
         ax.imshow(np.ma.masked_equal(maze.grid, 0), cmap="gray_r", vmin=0, vmax=1,
                   extent=(xmin, xmax, ymin, ymax), alpha=0.9)
         fig.colorbar(im, ax=ax, label="log10(1 + steps)")
-        ax.set(title="where the data lies")
+        ax.set(title=f"where the data lies on {maze.name}")
         fig.suptitle(f"{title}: {len(self.lengths)} episodes, {self.steps:,} steps")
         fig.tight_layout()
         fig.savefig(path, dpi=80)

@@ -155,6 +155,35 @@ def test_a_bad_param_stops_the_run_before_any_trial(tmp_path, capsys, param, msg
     assert not (out / "results.csv").exists()
 
 
+def test_a_setting_the_robot_cannot_take_stops_the_run_before_any_trial(tmp_path, capsys):
+    """headroom needs actuator limits, which the ant does not declare: one error up front, not a
+    crashed row per trial."""
+    out = tmp_path / "o"
+    err = _usage_error(["--robot", "ant", "--planners", "rrt-uniform", "--param", "rrt-uniform.headroom=0.1",
+                        "--scenarios", "ValSmall", "--out", str(out)], capsys)
+    assert "error: planner 'rrt-uniform' cannot be built with params {'headroom': 0.1}" in err
+    assert "robot 'ant' declares none" in err
+    assert not out.exists()
+
+
+def test_check_planner_passes_the_car_and_calls_a_planners_own_check():
+    from planners.base import check_planner, make_planner
+
+    check_planner(make_planner("ditree", headroom=0.1), "car")   # the car has actuator limits
+    seen = []
+
+    class Custom:
+        name = "custom"
+
+        def check_robot(self, robot):
+            seen.append(robot)
+            raise ValueError("not for this robot")
+
+    with pytest.raises(ValueError, match="not for this robot"):
+        check_planner(Custom(), "point")
+    assert seen == ["point"]
+
+
 def test_a_bad_param_of_a_default_planner_is_not_skipped_quietly(tmp_path, capsys, monkeypatch):
     import benchmarks.cli as cli
     monkeypatch.setattr(cli, "DEFAULT_PLANNERS", ("rrt", "rrt-uniform"))
