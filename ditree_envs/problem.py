@@ -147,22 +147,26 @@ class PlanningProblem:
     def with_headroom(self, headroom: float) -> PlanningProblem:
         """This problem with every valid state inside the middle ``1 - headroom`` of each
         actuator state's range (a copy; ``self`` if the headroom is already that). The start may
-        lie outside (a replan from a moving robot); every state after it is checked, so an edge
-        from it must be back inside from its first step. ValueError
-        for a robot without actuator states or a headroom outside [0, 1)."""
+        lie outside (a replan from a moving robot, whose tracker used the headroom): that range
+        then reaches out to the start's value (:meth:`actuator_box`), so the plan may stay
+        where the robot already is but go no further. ValueError for a robot without actuator
+        states or a headroom outside [0, 1)."""
         if float(headroom) == self.headroom:
             return self
         return dataclasses.replace(self, headroom=float(headroom), meta=dict(self.meta))
 
     def actuator_box(self) -> list[tuple[int, float, float]]:
         """``(state index, low, high)`` of each actuator state under :attr:`headroom` (``[]``
-        without headroom)."""
+        without headroom): the middle ``1 - headroom`` of its range, widened to include the
+        start's value where the start lies outside it (otherwise no edge from that start could
+        be valid: an actuator state moves back at a bounded rate)."""
         if self.headroom <= 0:
             return []
         out = []
         for i, (lo, hi) in actuator_limits(self.robot).items():
             mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * (1.0 - self.headroom)
-            out.append((int(i), mid - half, mid + half))
+            s = float(self.start[int(i)])
+            out.append((int(i), min(mid - half, s), max(mid + half, s)))
         return out
 
     # --- properties planners read ---------------------------------------------------------

@@ -346,6 +346,24 @@ def test_headroom_keeps_every_planned_actuator_state_inside_its_reduced_range(ti
     assert solved >= 3
 
 
+@pytest.mark.parametrize("name", ["rrt-uniform", "sst", "rrt", "ditree"])
+def test_headroom_replans_from_a_start_outside_the_reduced_range(tiny, name):
+    """A tracker that used the headroom leaves the car at 0.39 rad of a 0.36 rad reduced range: a
+    replan from there still plans (before the box reached out to the start, no edge was valid),
+    and goes no further out than the start."""
+    start = tiny.start.copy()
+    start[4], start[5] = -0.95, 0.39
+    moving = PlanningProblem(CAR, tiny.maze, start, tiny.goal, CAR.goal_tolerance)
+    solved = 0
+    for seed in range(3):
+        res = make_planner(name, headroom=0.1).plan(moving, 5.0, seed)
+        if res.success:
+            solved += 1
+            assert res.states[:, 4].min() >= -0.95 - 1e-12 and res.states[:, 4].max() <= 0.9 + 1e-12
+            assert res.states[:, 5].min() >= -0.36 - 1e-12 and res.states[:, 5].max() <= 0.39 + 1e-12
+    assert solved >= 2
+
+
 def test_headroom_problem_checks_and_validity():
     problem = _problem(OPEN_5x5, (1, 1), (3, 3))
     assert problem.with_headroom(0.0) is problem and problem.actuator_box() == []
@@ -359,9 +377,13 @@ def test_headroom_problem_checks_and_validity():
     steered = problem.start.copy()
     steered[5] = 0.39  # full lock is 0.4 rad
     assert problem.is_valid(steered[None])[0] and not tight.is_valid(steered[None])[0]
-    # the start itself may lie outside (a replan from a moving car): the problem is still made
-    moving = PlanningProblem(CAR, problem.maze, steered, problem.goal, CAR.goal_tolerance)
-    assert moving.with_headroom(0.1).headroom == 0.1
+    # the start itself may lie outside (a replan from a moving car): the box reaches out to it
+    moving = PlanningProblem(CAR, problem.maze, steered, problem.goal, CAR.goal_tolerance).with_headroom(0.1)
+    assert [(i, round(lo, 9), round(hi, 9)) for i, lo, hi in moving.actuator_box()] == \
+        [(4, -0.9, 0.9), (5, -0.36, 0.39)]
+    assert moving.is_valid(steered[None])[0]
+    steered[5] = 0.395
+    assert not moving.is_valid(steered[None])[0]
     # the OMPL planners see the same test through their scalar collision hook
     from planners.ompl_rrt import scalar_hooks
     assert scalar_hooks(tight).collides(steered.tolist())
