@@ -69,7 +69,8 @@ SPEC = register_robot(RobotSpec(
                   execute_steps=2, val_max_steps=1000, mirror_p=0.0, yaw_frame=True),
     footprint=((0.0, 1.2),),  # = robot.TORSO_RADIUS (test checks)
     planner_defaults=PLANNER_DEFAULTS,
-    checkpoint="antmaze.pt",
+    checkpoint="antmaze.pt",  # trained on the training maze only (docs/learning.md)
+    student_checkpoint="antmaze_onestep.pt",  # its one-step student, the default (docs/speed.md, 5)
     dataset_id="ditree/antmaze-train-expert-v0",
     expert=ExpertSpec(help="expert AntMaze episodes (cell-path waypoints + CPG trot gait)",
                       run="ditree_envs.experts.cli:run_ant", max_steps=1000,

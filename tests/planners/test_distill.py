@@ -145,7 +145,7 @@ def test_the_one_maze_policies_stay_shipped_under_their_names():
     dp = make_planner("dp", checkpoint="student-onemaze")
     assert dp._sampler("car").policy.cfg.architecture == "one-step"
     with pytest.raises(CheckpointError, match="no 'flow-onemaze' policy ships for robot 'ant' "
-                                              "\\(it ships: flow\\)"):
+                                              "\\(it ships: flow, student\\)"):
         default_checkpoint("ant", "flow-onemaze")
     with pytest.raises(ValueError, match="unknown shipped checkpoint kind 'fastest'"):
         default_checkpoint("car", "fastest")
