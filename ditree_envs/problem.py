@@ -78,6 +78,16 @@ def actuator_limits(robot) -> dict[int, tuple[float, float]]:
     return dict(getattr(robot, "actuator_limits", None) or {})
 
 
+def check_headroom(robot, headroom: float) -> None:
+    """ValueError unless ``headroom`` is in [0, 1) and, where it is above 0, the robot declares
+    actuator states with limits for it to keep clear of."""
+    if not (np.isfinite(headroom) and 0.0 <= headroom < 1.0):
+        raise ValueError(f"headroom must be in [0, 1), got {headroom}")
+    if headroom > 0 and not actuator_limits(robot):
+        raise ValueError(f"headroom={headroom:g} needs actuator states with limits, and robot "
+                         f"{robot.name!r} declares none (its 'actuator_limits'); plan it with headroom=0")
+
+
 @dataclass
 class PlanningProblem:
     """Start state, goal region and the robot's batched operations on one maze.
@@ -131,11 +141,7 @@ class PlanningProblem:
                 raise ValueError(f"start state {np.round(self.start[:2], 3).tolist()} is "
                                  f"{start_clearance:.3f} m from a wall on map {self.maze.name!r}, "
                                  f"inside the planning margin of {self.margin} m")
-        if not (np.isfinite(self.headroom) and 0.0 <= self.headroom < 1.0):
-            raise ValueError(f"headroom must be in [0, 1), got {self.headroom}")
-        if self.headroom > 0 and not actuator_limits(self.robot):
-            raise ValueError(f"headroom needs actuator states with limits, and robot "
-                             f"{self.robot.name!r} declares none (its 'actuator_limits')")
+        check_headroom(self.robot, self.headroom)
 
     def with_margin(self, margin: float) -> PlanningProblem:
         """This problem with every valid state ``margin`` metres clear of the walls (a copy;

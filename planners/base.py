@@ -153,12 +153,11 @@ def check_planner(planner: Any, robot: str) -> None:
     combination is one clear error instead of a crashed row per trial. It checks what every
     planner's config may hold (a ``headroom`` needs the robot's ``actuator_limits``), then the
     planner's own ``check_robot(robot)`` where it has one."""
-    from ditree_envs.problem import actuator_limits
+    from ditree_envs.problem import check_headroom
 
     headroom = getattr(getattr(planner, "cfg", None), "headroom", 0.0) or 0.0
-    if headroom > 0 and not actuator_limits(get_robot(robot).make_robot()):
-        raise ValueError(f"headroom={headroom:g} needs actuator states with limits, and robot {robot!r} "
-                         f"declares none (its 'actuator_limits'); plan it with headroom=0")
+    if headroom > 0:  # the problem's own check, before there is a problem
+        check_headroom(get_robot(robot).make_robot(), headroom)
     hook = getattr(planner, "check_robot", None)
     if hook is not None:
         hook(robot)

@@ -264,9 +264,7 @@ def generate_ant_dataset(episodes: int, seed: int = 0, dataset_id: str | None = 
         index = 0
         for m in maps:
             part = AntReport()
-            extra_meta = {} if m["spec"] is None else {
-                "map_family": m["spec"].family, "map_seed": int(m["spec"].seed),
-                "map_index": int(m["spec"].index)}
+            extra_meta = ds.generated_map_metadata(m["spec"])
             for batch in generate(m["maze"], m["episodes"], m["seed"], params, config, max_steps,
                                   batch_size, report=part):
                 out = []

@@ -273,9 +273,7 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
         index = 0
         for m in maps:
             part = GenerationReport()
-            extra_meta = {} if m["spec"] is None else {
-                "map_family": m["spec"].family, "map_seed": int(m["spec"].seed),
-                "map_index": int(m["spec"].index)}
+            extra_meta = ds.generated_map_metadata(m["spec"])
             for batch in generate(m["maze"], m["episodes"], m["seed"], config, max_steps=args.max_steps,
                                   batch_size=args.batch_size, report=part, progress=progress):
                 collected.extend((ep.states, ep.actions, m["maze"]) for ep in batch)

@@ -174,6 +174,15 @@ def car_episode_metadata(ep: CarEpisode, map_name: str) -> dict:
     return meta
 
 
+def generated_map_metadata(spec) -> dict:
+    """The episode attributes that name an episode's generated map (``map_family``, ``map_seed``,
+    ``map_index``; what :func:`dataset_mazes` regenerates it from), or ``{}`` for ``spec`` None
+    (an episode on the dataset's own map)."""
+    if spec is None:
+        return {}
+    return {"map_family": spec.family, "map_seed": int(spec.seed), "map_index": int(spec.index)}
+
+
 def dataset_mazes(dataset, cell_size: float) -> tuple[Maze, list[Maze]]:
     """The map a Minari dataset was made on (its ditree metadata's ``map_name``, else the env
     spec's ``maze_map``) and the map of each episode, at ``cell_size``: that map, or for an
