@@ -101,7 +101,10 @@ class PlanningProblem:
         name: a label for results and plots (the scenario name).
         margin: clearance [m] every valid state keeps from the walls beyond the footprint
             (:meth:`is_valid`); 0, the default, allows touching. A planner's ``margin`` tunable
-            plans on :meth:`with_margin`; validation and execution use the true footprint.
+            plans on :meth:`with_margin`; validation and execution use the true footprint. A
+            start that is less clear (a replan from a robot that drifted towards a wall) plans
+            with half its own clearance instead (:attr:`effective_margin`): the plan may leave
+            the band it starts in, and go no deeper into it.
         headroom: share of each actuator state's range (the robot's ``actuator_limits``: the
             car's throttle and steering angle) a valid state leaves unused at either end, so
             that a tracker on a robot that is not quite the model has authority left to correct
@@ -135,17 +138,17 @@ class PlanningProblem:
         if not (np.isfinite(self.margin) and 0.0 <= self.margin < self.maze.cell_size / 2):
             raise ValueError(f"margin must be in [0, cell_size/2 = {self.maze.cell_size / 2}) m, "
                              f"got {self.margin}")
+        self.effective_margin = self.margin
         if self.margin > 0:
             start_clearance = float(self.robot.clearance(self.maze, self.start[None])[0])
             if start_clearance <= self.margin:
-                raise ValueError(f"start state {np.round(self.start[:2], 3).tolist()} is "
-                                 f"{start_clearance:.3f} m from a wall on map {self.maze.name!r}, "
-                                 f"inside the planning margin of {self.margin} m")
+                self.effective_margin = 0.5 * start_clearance
         check_headroom(self.robot, self.headroom)
 
     def with_margin(self, margin: float) -> PlanningProblem:
         """This problem with every valid state ``margin`` metres clear of the walls (a copy;
-        ``self`` if the margin is already that). ValueError if the start is not that clear."""
+        ``self`` if the margin is already that); half the start's clearance where the start is
+        not that clear (:attr:`margin`)."""
         if float(margin) == self.margin:
             return self
         return dataclasses.replace(self, margin=float(margin), meta=dict(self.meta))
@@ -211,8 +214,8 @@ class PlanningProblem:
         :attr:`margin` metres clear of the walls where the margin is set, with each actuator
         state inside its range less the :attr:`headroom`."""
         ok = ~self.robot.in_collision(self.maze, states)
-        if self.margin > 0:
-            ok &= self.robot.clearance(self.maze, states) > self.margin
+        if self.effective_margin > 0:
+            ok &= self.robot.clearance(self.maze, states) > self.effective_margin
         for i, lo, hi in self.actuator_box():
             ok &= (states[..., i] >= lo) & (states[..., i] <= hi)
         return ok

@@ -100,15 +100,15 @@ def scalar_hooks(problem: PlanningProblem) -> ScalarHooks:
     builds them in its registry entry (:attr:`ditree_envs.robots.RobotSpec.scalar_hooks`; the
     car's wraps ``dynamics.step_scalar`` and ``CarRobot.collides_scalar``). On a problem with a
     margin (:meth:`~ditree_envs.problem.PlanningProblem.with_margin`) a state also collides when it
-    is not more than the margin clear of the walls (the robot's batched ``clearance``, B = 1); with
-    headroom (:meth:`~ditree_envs.problem.PlanningProblem.with_headroom`), when an actuator state
-    is outside its range less the headroom.
+    is not more than the (effective) margin clear of the walls (the robot's batched ``clearance``,
+    B = 1); with headroom (:meth:`~ditree_envs.problem.PlanningProblem.with_headroom`), when an
+    actuator state is outside its range less the headroom.
     """
     hooks = _robot_hooks(problem)
     box = problem.actuator_box()
-    if problem.margin <= 0 and not box:
+    if problem.effective_margin <= 0 and not box:
         return hooks
-    robot, maze, n, margin = problem.robot, problem.maze, problem.state_dim, problem.margin
+    robot, maze, n, margin = problem.robot, problem.maze, problem.state_dim, problem.effective_margin
     exact = hooks.collides
 
     def collides_tightened(s):

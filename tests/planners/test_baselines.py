@@ -309,8 +309,10 @@ def test_margin_problem_checks_and_validity():
     problem = _problem(OPEN_5x5, (1, 1), (3, 3))
     assert problem.with_margin(0.0) is problem and problem.margin == 0.0
     clear = float(problem.clearance(problem.start[None])[0])  # 0.5 - 0.1 m from the corner cell's walls
-    with pytest.raises(ValueError, match="inside the planning margin"):
-        problem.with_margin(clear + 0.01)
+    # a start inside the margin (a replan from a robot that drifted): half its own clearance
+    inside = problem.with_margin(clear + 0.01)
+    assert inside.margin == clear + 0.01 and inside.effective_margin == pytest.approx(clear / 2)
+    assert problem.with_margin(clear - 0.01).effective_margin == clear - 0.01
     for bad in (-0.1, float("nan"), 0.5):
         with pytest.raises(ValueError, match="margin must be in"):
             problem.with_margin(bad)
