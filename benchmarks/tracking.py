@@ -32,8 +32,8 @@ TRACK_FILE = "tracking.csv"
 TRACK_COLUMNS = [
     "robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed", "reached",
     "collided", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
-    "duration_s", "planned_duration_s", "replans", "stop", "reproduced", "perturbation", "video",
-    "error", "finished_at",
+    "duration_s", "planned_duration_s", "replans", "failed_replans", "stop", "planning_s", "reproduced",
+    "perturbation", "settings", "video", "error", "finished_at",
 ]
 TRACK_KEY = ("robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed")
 #: The car's feedback controller behind ``tracker``: the better of the two on the validation
@@ -73,10 +73,39 @@ class TrackConfig:
     scenarios: list[str] | None = None
     trials: int | None = None
     replan: bool = False
-    execute_s: float = 2.0
+    # the replanning settings: None = the robot's default (REPLAN_DEFAULTS); 0 = off
+    execute_s: float | None = None
     replan_budget_s: float | None = None
+    replan_deviation_m: float | None = None
+    local_goal_m: float | None = None
+    plan_budget_s: float | None = None
+    replan_params: dict[str, Any] = field(default_factory=dict)
     video: bool = False
     video_limit: int = 2
+
+
+#: What ``track --replan`` does unless told otherwise (chosen on validation maps, docs/execution.md):
+#: the car replans from scratch every 2 s, each segment tracked by the MPC; the ant replans every
+#: 0.25 s towards a point 4 m ahead on its first plan, each replan at most 2 s, with a 0.3 m margin,
+#: each segment replayed open loop.
+REPLAN_DEFAULTS: dict[str, dict[str, Any]] = {
+    "car": {"execute_s": 2.0},
+    "ant": {"execute_s": 0.25, "local_goal_m": 4.0, "plan_budget_s": 2.0, "replan_params": {"margin": 0.3}},
+}
+
+
+def replan_settings(robot: str, cfg: TrackConfig, trial_params: dict | None = None) -> tuple[dict, dict]:
+    """``(OnlineConfig keyword arguments but the budget, the replans' planner parameters)``: the
+    robot's :data:`REPLAN_DEFAULTS` where ``cfg`` leaves a setting None, off where it says 0; the
+    parameters are the trial's, then the robot's replan defaults, then ``cfg.replan_params``."""
+    d = REPLAN_DEFAULTS.get(robot, {})
+    kw: dict[str, float | None] = {}
+    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s"):
+        v = getattr(cfg, k)
+        v = d.get(k) if v is None else v
+        kw[k] = float(v) if v else None
+    kw["execute_s"] = kw["execute_s"] or 2.0
+    return kw, {**(trial_params or {}), **d.get("replan_params", {}), **cfg.replan_params}
 
 
 def perturbation_for(robot: str, options: dict[str, float]):
@@ -267,7 +296,7 @@ def _car_world(problem, plant):
     controller = make_controller(DEFAULT_CAR_TRACKER)
 
     def run(state, states, actions):
-        controller.reset(states, actions, plant.delay_steps)
+        controller.reset(states[: len(actions) + 1], actions, plant.delay_steps)
         out = [np.asarray(state, dtype=np.float64)]
         for t in range(len(actions)):
             out.append(plant.step(out[-1], controller.action(t, out[-1], plant.pending)))
@@ -284,13 +313,18 @@ def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
     from .track_ant import summarise
 
     budget = cfg.replan_budget_s or float(row.get("time_limit_s") or 120.0)
-    planner = replanner.planner(row["planner"], json.loads(row.get("params") or "{}"))
+    trial = json.loads(row.get("params") or "{}")
+    kw, params = replan_settings(row["robot"], cfg, trial)
+    planner = replanner.planner(row["planner"], params)
     first = PlanResult(True, v.states, v.actions)
-    ex = OnlineExecutor(planner, OnlineConfig(execute_s=cfg.execute_s, budget_s=budget))
+    ex = OnlineExecutor(planner, OnlineConfig(budget_s=budget, **kw))
     res = ex.run(problem, int(row["seed"]), world_run, first_plan=first)
     out = summarise(problem, v.states, res.states, res.collided,
-                    {"replans": res.replans, "stop": res.stop, "planning_s": res.planning_s,
-                     "plans": res.plans})
+                    {"replans": res.replans, "failed_replans": res.failed_replans, "stop": res.stop,
+                     "planning_s": res.planning_s, "plans": res.plans,
+                     "settings": json.dumps({"budget_s": budget, **{k: v for k, v in kw.items() if v},
+                                             **{f"replan.{k}": v for k, v in params.items()
+                                                if trial.get(k, None) != v}}, sort_keys=True)})
     return out
 
 
@@ -418,6 +452,16 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
     counts = {"runs": 0, "skipped": 0, "not_reproduced": 0}
     videos: dict[tuple, int] = {}
     replanner = _Replanner()
+    if "replan" in controllers:
+        from planners.online import OnlineConfig
+        for row in {r["planner"]: r for r in solved}.values():  # a bad setting fails before any trial
+            kw, params = replan_settings(robot, cfg, json.loads(row.get("params") or "{}"))
+            try:
+                OnlineConfig(**kw)
+                replanner.planner(row["planner"], params)
+            except (TypeError, ValueError) as exc:
+                given = ", ".join(f"{k}={v}" for k, v in cfg.replan_params.items()) or "none"
+                raise TrackError(f"replanning {row['planner']} (--replan-param: {given}): {exc}") from None
     with ResultStore(directory, TRACK_FILE, TRACK_COLUMNS, track_key) as store:
         for r in store.rows_read:
             if r.get("video"):
@@ -447,7 +491,8 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
                           "perturbation": json.dumps({k: round(f, 6) for k, f in factors.items()},
                                                      sort_keys=True)}
                 if "replans" in ex.extra:
-                    fields.update(replans=ex.extra["replans"], stop=ex.extra["stop"])
+                    fields.update({k: ex.extra[k] for k in ("replans", "failed_replans", "stop",
+                                                            "planning_s", "settings")})
                 vk = (row["planner"], c, format_value(float(lvl)))
                 if cfg.video and videos.get(vk, 0) < cfg.video_limit:
                     stem = artefact_stem(row["planner"], row["scenario"], int(row["trial"]))
@@ -478,8 +523,9 @@ def load_tracking(directory: str | Path):
     scan = scan_results(path.read_bytes(), track_key)
     df = pd.DataFrame(scan.rows, columns=scan.header or TRACK_COLUMNS)
     for c in ("level", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
-              "duration_s", "planned_duration_s", "replans"):
-        df[c] = pd.to_numeric(df[c], errors="coerce")
+              "duration_s", "planned_duration_s", "replans", "failed_replans",
+              "planning_s"):
+        df[c] = pd.to_numeric(df[c], errors="coerce") if c in df else np.nan  # an older file lacks some
     for c in ("reached", "collided", "reproduced"):
         df[c] = df[c].map({"True": True, "False": False, True: True, False: False})
     return df
@@ -489,7 +535,7 @@ def tracking_table(df) -> tuple[list[str], list[list[str]]]:
     """Headers and rows: one per (planner, controller, level)."""
     headers = ["robot", "planner", "controller", "level", "runs", "reached", "collided",
                "mean dev. [m]", "median max dev. [m]", "p95 max dev. [m]", "worst max dev. [m]",
-               "mean time to collision [s]", "not reproduced"]
+               "mean time to collision [s]", "median replans", "median planning [s]", "not reproduced"]
     rows = []
     for (robot, planner, controller, level), g in df.groupby(["robot", "planner", "controller", "level"],
                                                               sort=False):
@@ -506,6 +552,8 @@ def tracking_table(df) -> tuple[list[str], list[list[str]]]:
                      f"{np.percentile(md, 95):.3f}" if len(md) else "-",
                      f"{md.max():.3f}" if len(md) else "-",
                      f"{fc.mean():.2f}" if len(fc) else "-",
+                     *(f"{ok[c].median():.{p}f}" if ok[c].notna().any() else "-"
+                       for c, p in (("replans", 0), ("planning_s", 2))),
                      str(int((g["reproduced"] == False).sum()))])  # noqa: E712
     return headers, rows
 
@@ -569,10 +617,23 @@ def add_track_parser(sub) -> None:
     p.add_argument("--trials", type=int, metavar="N", help="only trials 0..N-1 of each scenario")
     p.add_argument("--replan", action="store_true",
                    help="also run the online (receding-horizon) executor, controller 'replan'")
-    p.add_argument("--execute-s", type=float, default=2.0, metavar="S",
-                   help="seconds of each plan executed before replanning (default 2)")
+    p.add_argument("--execute-s", type=float, metavar="S",
+                   help="seconds of each plan executed before replanning (default: car 2, ant 0.25)")
     p.add_argument("--replan-budget", type=float, metavar="S",
                    help="planning time of a whole replanning run (default: the trial's time limit)")
+    p.add_argument("--replan-deviation", type=float, metavar="M",
+                   help="replan only when the robot is more than M metres from its plan after a "
+                        "segment (default and 0: after every segment)")
+    p.add_argument("--local-goal", type=float, metavar="M",
+                   help="each replan aims at the first point of the first plan M metres from the "
+                        "robot, not at the goal (default: ant 4, car 0 = the goal)")
+    p.add_argument("--plan-budget", type=float, metavar="S",
+                   help="planning time of one replan at most (default: ant 2; car 0 = what is left "
+                        "of --replan-budget)")
+    p.add_argument("--replan-param", action="append", metavar="KEY=VALUE", default=[],
+                   help="a planner parameter of the replans (VALUE parsed as JSON), e.g. margin=0.3, "
+                        "over the trial's and the robot's replan defaults (ant: margin=0.3); the "
+                        "first plan stays the trial's; repeatable")
     p.add_argument("--video", action="store_true",
                    help="write MP4s (GIFs without an encoder) of the first runs per planner x "
                         "controller x level under DIR/videos/")
@@ -602,10 +663,24 @@ def config_from_args(args) -> TrackConfig:
         raise TrackError(f"--levels {args.levels!r}: expected numbers, e.g. 0,1") from None
     if not levels or any(not (math.isfinite(x) and x >= 0) for x in levels):
         raise TrackError(f"--levels {args.levels!r}: levels must be numbers >= 0")
-    if not (math.isfinite(args.execute_s) and args.execute_s > 0):
+    if args.execute_s is not None and not (math.isfinite(args.execute_s) and args.execute_s > 0):
         raise TrackError(f"--execute-s must be > 0 seconds, got {args.execute_s:g}")
     if args.replan_budget is not None and not (math.isfinite(args.replan_budget) and args.replan_budget > 0):
         raise TrackError(f"--replan-budget must be > 0 seconds, got {args.replan_budget:g}")
+    for flag, value, unit in (("--replan-deviation", args.replan_deviation, "metres"),
+                              ("--local-goal", args.local_goal, "metres"),
+                              ("--plan-budget", args.plan_budget, "seconds")):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise TrackError(f"{flag} must be >= 0 {unit} (0: off), got {value:g}")
+    replan_params: dict[str, Any] = {}
+    for item in args.replan_param:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise TrackError(f"--replan-param {item!r}: expected KEY=VALUE, e.g. margin=0.3")
+        try:
+            replan_params[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            replan_params[key.strip()] = value
     d = Path(args.dir)
     if not (d / "results.csv").is_file():
         raise TrackError(f"no results.csv in {d}")
@@ -613,7 +688,9 @@ def config_from_args(args) -> TrackConfig:
                        perturb=perturb, perturbations=args.perturbations,
                        planners=_list(args.planners) or None, scenarios=_list(args.scenarios) or None,
                        trials=args.trials, replan=args.replan, execute_s=args.execute_s,
-                       replan_budget_s=args.replan_budget, video=args.video,
+                       replan_budget_s=args.replan_budget, replan_deviation_m=args.replan_deviation,
+                       local_goal_m=args.local_goal, plan_budget_s=args.plan_budget,
+                       replan_params=replan_params, video=args.video,
                        video_limit=args.video_limit)
 
 

@@ -3,8 +3,16 @@
 :class:`OnlineExecutor` plans, executes the first ``execute_s`` seconds of the plan on the real
 system (a callable it is given: the planner's model is not the world), then plans again from the
 state it reached with what is left of the planning budget, until the goal is reached, the robot
-collides, a plan fails, or a limit (replans, executed time) is hit. The planner sees only
-:class:`~ditree_envs.problem.PlanningProblem`\\ s, each the original with another start.
+collides, a plan fails, or a limit (replans, executed time) is hit. With
+:attr:`OnlineConfig.replan_deviation_m` it replans only when needed: while the reached position
+stays that close to the current plan, the next segment continues the plan from its nearest
+point. With :attr:`OnlineConfig.local_goal_m` a replan does not aim at the goal but at a point
+of the first plan (the global plan) that far ahead of the robot, the way a navigation stack's
+local planner follows its global plan: a short query from a moving, off-plan state is solved in
+a fraction of the time of the whole one. With :attr:`OnlineConfig.fallback` a failed replan does
+not end the run: the plan being executed goes on. The planner sees only
+:class:`~ditree_envs.problem.PlanningProblem`\\ s, each the original with another start (and
+goal).
 """
 
 from __future__ import annotations
@@ -20,10 +28,11 @@ from ditree_envs.problem import PlanningProblem
 
 from .base import Planner, PlanResult
 
-#: ``execute(state[n], planned_states[k+1, n], planned_actions[k, m]) -> (states[j+1, n], collided)``:
-#: the world executes the next ``k`` steps of the plan from ``state`` (replaying the actions, or
-#: tracking the planned states with a controller) and returns the states it went through, ``j = k``
-#: unless it stopped at a collision.
+#: ``execute(state[n], planned_states[K+1, n], planned_actions[k, m]) -> (states[j+1, n], collided)``:
+#: the world executes ``k`` steps from ``state`` (replaying the actions, or tracking the planned
+#: states with a controller) and returns the states it went through, ``j = k`` unless it stopped at
+#: a collision. ``planned_states`` is the rest of the plan from the segment's first step
+#: (``K >= k``), for a tracker that looks ahead; the segment's own states are its first ``k + 1``.
 Execute = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, bool]]
 
 
@@ -37,12 +46,29 @@ class OnlineConfig:
         budget_s: planning time for the whole run; each replan gets what is left.
         max_replans: replans after the first plan.
         max_time_s: executed time after which the run stops (None: 3x the first plan's duration).
+        replan_deviation_m: None: replan after every segment. A distance: after a segment, keep
+            the current plan (continued from its point nearest the robot) while the robot is within
+            this distance of it, and replan only when it is farther or the plan is used up.
+        local_goal_m: None: every replan aims at the problem's goal. A distance: a replan aims at
+            the first point of the first plan, beyond its point nearest the robot, that is this
+            far from the robot in a straight line (so the goal disc never holds the robot), or
+            at the goal when no such point is left.
+        plan_budget_s: planning time of one replan at most (None: all that is left of
+            ``budget_s``).
+        fallback: when a replan fails (no plan, or the reached state is in collision for the
+            planner's model), go on with the rest of the plan being executed (as an MPC shifts
+            its last solution when the solver fails) and try again after the next segment; the
+            run stops ("plan failed", "start in collision") only when that plan is used up too.
     """
 
     execute_s: float = 2.0
     budget_s: float = 120.0
-    max_replans: int = 100
+    max_replans: int = 1000
     max_time_s: float | None = None
+    replan_deviation_m: float | None = None
+    local_goal_m: float | None = None
+    plan_budget_s: float | None = None
+    fallback: bool = True
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.execute_s) and self.execute_s > 0):
@@ -53,6 +79,13 @@ class OnlineConfig:
             raise ValueError(f"max_replans must be >= 0, got {self.max_replans}")
         if self.max_time_s is not None and not self.max_time_s > 0:
             raise ValueError(f"max_time_s must be > 0 seconds, got {self.max_time_s}")
+        if self.replan_deviation_m is not None and not (np.isfinite(self.replan_deviation_m)
+                                                        and self.replan_deviation_m > 0):
+            raise ValueError(f"replan_deviation_m must be > 0 metres or None, got {self.replan_deviation_m}")
+        for name in ("local_goal_m", "plan_budget_s"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0 or None, got {v}")
 
 
 @dataclass
@@ -64,7 +97,8 @@ class OnlineResult:
         reached, collided: the goal was reached / the robot collided.
         stop: why the loop ended ("goal", "collision", "plan failed", "budget", "replans",
             "time", "start in collision").
-        replans: plans made after the first.
+        replans: plans made after the first (failed ones included).
+        failed_replans: replans that found no plan (the run went on with the previous one).
         planning_s: planning time used (the first plan included unless it was given).
         plans: the executed prefix of each plan, as ``(start step, states)``, for drawing.
     """
@@ -75,6 +109,7 @@ class OnlineResult:
     stop: str
     replans: int
     planning_s: float
+    failed_replans: int = 0
     plans: list[tuple[int, np.ndarray]] = field(default_factory=list)
 
 
@@ -105,46 +140,107 @@ class OnlineExecutor:
         step = 0
         limit_steps = None
         plan = first_plan
+        offset = 0  # the current plan's step where the next segment starts
+        guide: _Guide | None = None  # the first plan, which local goals follow
+        previous = None  # (plan, step) where the plan being executed goes on, for cfg.fallback
+        failed = 0
         while True:
             if plan is None:
                 left = cfg.budget_s - used
                 if left <= 0:
-                    return self._result(executed, False, False, "budget", replans, used, plans)
-                try:
-                    sub = dataclasses.replace(problem, start=state)
-                except ValueError:  # the planner's model finds the reached state in collision
-                    return self._result(executed, False, False, "start in collision", replans, used, plans)
-                t0 = time.perf_counter()
-                plan = self.planner.plan(sub, left, seed + replans)
-                used += time.perf_counter() - t0
-                if not plan.success or len(plan.actions) == 0:
-                    return self._result(executed, False, False, "plan failed", replans, used, plans)
+                    return self._result(executed, False, False, "budget", replans, used, plans, failed)
+                plan, why, took = self._replan(problem, state, guide, left, seed + replans)
+                used += took
+                if why:
+                    failed += 1
+                    if previous is None or previous[1] >= len(previous[0].actions):
+                        return self._result(executed, False, False, why, replans, used, plans, failed)
+                    plan, offset = previous  # go on with the plan being executed
+            if guide is None and cfg.local_goal_m is not None:
+                guide = _Guide(problem, np.asarray(plan.states), cfg.local_goal_m)
             if limit_steps is None:
                 t_max = cfg.max_time_s if cfg.max_time_s is not None else 3.0 * len(plan.actions) * problem.dt
                 limit_steps = max(1, int(round(t_max / problem.dt)))
-            n = min(k, limit_steps - step, len(plan.actions))
-            acts = np.asarray(plan.actions)[:n]
-            plans.append((step, np.asarray(plan.states)))
-            states, collided = execute(state, np.asarray(plan.states)[: n + 1], acts)
+            plan_states = np.asarray(plan.states)[offset:]
+            n = min(k, limit_steps - step, len(plan.actions) - offset)
+            acts = np.asarray(plan.actions)[offset: offset + n]
+            if offset == 0:
+                plans.append((step, np.asarray(plan.states)))
+            states, collided = execute(state, plan_states, acts)
             reached = np.asarray(problem.goal_reached(states[1:]), dtype=bool)
             if reached.any():
                 j = int(np.argmax(reached)) + 1
                 executed.append(states[1: j + 1])
-                return self._result(executed, True, False, "goal", replans, used, plans)
+                return self._result(executed, True, False, "goal", replans, used, plans, failed)
             executed.append(states[1:])
             step += len(states) - 1
             state = states[-1].copy()
             if collided:
-                return self._result(executed, False, True, "collision", replans, used, plans)
+                return self._result(executed, False, True, "collision", replans, used, plans, failed)
             if step >= limit_steps:
-                return self._result(executed, False, False, "time", replans, used, plans)
+                return self._result(executed, False, False, "time", replans, used, plans, failed)
             if len(states) - 1 < len(acts):  # the world stopped early without saying why
-                return self._result(executed, False, True, "collision", replans, used, plans)
+                return self._result(executed, False, True, "collision", replans, used, plans, failed)
+            if cfg.replan_deviation_m is not None:
+                near = self._nearest(problem, plan_states, state, 2 * n + 1)
+                if near is not None and offset + near < len(plan.actions):
+                    offset += near
+                    continue
             if replans >= cfg.max_replans:
-                return self._result(executed, False, False, "replans", replans, used, plans)
+                return self._result(executed, False, False, "replans", replans, used, plans, failed)
             replans += 1
-            plan = None
+            previous = (plan, offset + n) if cfg.fallback else None
+            plan, offset = None, 0
+
+    def _replan(self, problem: PlanningProblem, state: np.ndarray, guide: _Guide | None, budget_s: float,
+                seed: int) -> tuple[PlanResult | None, str, float]:
+        """(plan, why it failed: "" or "start in collision" or "plan failed", seconds planned)."""
+        goal = problem.goal if guide is None else guide.goal(state)
+        try:
+            sub = dataclasses.replace(problem, start=state, goal=goal)
+        except ValueError:  # the planner's model finds the reached state in collision
+            return None, "start in collision", 0.0
+        if self.cfg.plan_budget_s is not None:
+            budget_s = min(budget_s, self.cfg.plan_budget_s)
+        t0 = time.perf_counter()
+        plan = self.planner.plan(sub, budget_s, seed)
+        took = time.perf_counter() - t0
+        return plan, "" if plan.success and len(plan.actions) else "plan failed", took
+
+    def _nearest(self, problem: PlanningProblem, plan_states: np.ndarray, state: np.ndarray,
+                 window: int) -> int | None:
+        """The index of the planned state (among the first ``window``) nearest to ``state``'s
+        position, or None when it is farther than ``replan_deviation_m``."""
+        xy = problem.robot.position(plan_states[:window])
+        d = np.linalg.norm(xy - problem.robot.position(state[None])[0], axis=1)
+        i = int(np.argmin(d))
+        return i if d[i] <= self.cfg.replan_deviation_m else None
 
     @staticmethod
-    def _result(executed, reached, collided, stop, replans, used, plans) -> OnlineResult:
-        return OnlineResult(np.concatenate(executed), reached, collided, stop, replans, used, plans)
+    def _result(executed, reached, collided, stop, replans, used, plans, failed=0) -> OnlineResult:
+        return OnlineResult(np.concatenate(executed), reached, collided, stop, replans, used,
+                            failed_replans=failed, plans=plans)
+
+
+class _Guide:
+    """Local goals along a global plan: the first point beyond the plan's point nearest the robot
+    (searched forward from the last one, so a path passing near itself is not skipped) that is
+    ``ahead_m`` from the robot."""
+
+    def __init__(self, problem: PlanningProblem, states: np.ndarray, ahead_m: float):
+        self.problem = problem
+        self.xy = problem.robot.position(states)
+        self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.xy, axis=0), axis=1))])
+        self.ahead_m = float(ahead_m)
+        self.progress = 0
+
+    def goal(self, state: np.ndarray) -> np.ndarray:
+        here = self.problem.robot.position(state[None])[0]
+        # forward search up to twice the local-goal distance along the plan
+        hi = int(np.searchsorted(self.arc, self.arc[self.progress] + 2 * self.ahead_m)) + 1
+        d = np.linalg.norm(self.xy[self.progress: hi] - here, axis=1)
+        self.progress += int(np.argmin(d))
+        far = np.flatnonzero(np.linalg.norm(self.xy[self.progress:] - here, axis=1) >= self.ahead_m)
+        if len(far) == 0 or self.progress + far[0] >= len(self.xy) - 1:
+            return self.problem.goal.copy()
+        return self.xy[self.progress + far[0]].copy()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -170,6 +171,27 @@ def test_bad_track_options_are_named(solved_folder, capsys):
     assert "weight" in capsys.readouterr().err
     assert _track_exit(["track", str(solved_folder), "--controllers", "mpcc"]) == 2
     assert "mpcc" in capsys.readouterr().err
+    assert _track_exit(["track", str(solved_folder), "--replan", "--replan-param", "bogus=1"]) == 2
+    assert "bogus" in capsys.readouterr().err
+    for flag in ("--local-goal", "--replan-deviation", "--plan-budget"):
+        assert _track_exit(["track", str(solved_folder), "--replan", flag, "-1"]) == 2
+        assert flag in capsys.readouterr().err
+
+
+def test_replanning_settings_reach_the_executor(solved_folder):
+    cfg = TrackConfig(solved_folder, controllers=["replan"], levels=[1.0], execute_s=0.5,
+                      plan_budget_s=1.0, replan_deviation_m=1.0, replan_params={"label": "x"})
+    with pytest.raises(TrackError, match="label"):  # the weave planner takes no parameters
+        run_tracking(cfg, echo=False)
+    cfg.replan_params = {}
+    assert run_tracking(cfg, echo=False)["runs"] == 1
+    row = load_tracking(solved_folder).iloc[0]
+    # the tracked car stays within 1 m of its plan: segment after segment of the first plan, no
+    # replan (weave could not replan from a moving car anyway)
+    assert row["controller"] == "replan" and row["replans"] == 0 and row["planning_s"] == 0
+    assert row["reached"] and row["stop"] == "goal"
+    assert json.loads(row["settings"]) == {"budget_s": 5.0, "execute_s": 0.5, "plan_budget_s": 1.0,
+                                           "replan_deviation_m": 1.0}
 
 
 def _track_exit(argv) -> int:
@@ -205,3 +227,18 @@ def test_track_imports_the_plugins_the_run_recorded(tmp_path, scenario_file, cap
     (out / TRACK_FILE).unlink()
     with pytest.raises(TrackError, match="weave_plugin.py"):
         run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
+
+
+def test_replan_settings_are_the_robots_unless_told_otherwise(tmp_path):
+    from benchmarks.tracking import REPLAN_DEFAULTS, replan_settings
+
+    kw, params = replan_settings("ant", TrackConfig(tmp_path), {"margin": 0.0, "batch_size": 8})
+    ant = REPLAN_DEFAULTS["ant"]
+    assert kw["execute_s"] == ant["execute_s"] and kw["local_goal_m"] == ant["local_goal_m"]
+    assert params == {"margin": ant["replan_params"]["margin"], "batch_size": 8}
+    cfg = TrackConfig(tmp_path, execute_s=1.0, local_goal_m=0.0, replan_params={"margin": 0.1})
+    kw, params = replan_settings("ant", cfg, {"margin": 0.0})
+    assert kw["execute_s"] == 1.0 and kw["local_goal_m"] is None and params["margin"] == 0.1  # 0: off
+    kw, params = replan_settings("car", TrackConfig(tmp_path), {"margin": 0.06})
+    assert kw == {"execute_s": 2.0, "replan_deviation_m": None, "local_goal_m": None, "plan_budget_s": None}
+    assert params == {"margin": 0.06}

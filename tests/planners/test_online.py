@@ -7,7 +7,7 @@ import pytest
 
 from ditree_envs.car.env import CarMazeEnv
 from planners.base import PlanResult
-from planners.online import OnlineConfig, OnlineExecutor
+from planners.online import OnlineConfig, OnlineExecutor, _Guide
 
 GRID = [[1] * 12] + [[1] + [0] * 10 + [1]] * 3 + [[1] * 12]
 
@@ -25,10 +25,12 @@ class Straight:
 
     def __init__(self, fail_after: int | None = None):
         self.calls = []
+        self.goals = []
         self.fail_after = fail_after
 
     def plan(self, problem, budget_s, seed):
         self.calls.append((problem.start.copy(), budget_s, seed))
+        self.goals.append(problem.goal.copy())
         if self.fail_after is not None and len(self.calls) > self.fail_after:
             return PlanResult.failure(problem)
         actions = np.tile([3.0, 0.0], (600, 1))
@@ -76,16 +78,80 @@ def test_open_loop_drifts_into_the_wall_where_nothing_replans():
 
 def test_a_failed_replan_and_a_spent_budget_stop_the_run():
     problem = open_problem()
+    res = OnlineExecutor(Straight(fail_after=1), OnlineConfig(execute_s=0.5, fallback=False)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.0)))
+    assert res.stop == "plan failed" and not res.reached and res.failed_replans == 1
+    # with the fallback (the default) the run goes on with the plan it has, and tries again
     res = OnlineExecutor(Straight(fail_after=1), OnlineConfig(execute_s=0.5)).run(
         problem, 0, drifting_world(problem, (0.0, 0.0)))
-    assert res.stop == "plan failed" and not res.reached
+    first = Straight().plan(problem, 60, 0)
+    assert res.reached and res.failed_replans == res.replans >= 2
+    np.testing.assert_allclose(res.states, first.states[: len(res.states)])
+    # a reached state the planner's model finds in collision (a world that checks nothing drifts
+    # the car into the wall) cannot be planned from: a failed replan too
+    def unchecked(state, states, actions):
+        out = [state]
+        for a in actions:
+            out.append(problem.propagate(out[-1][None], a[None, None])[0, 1] + np.r_[0.0, 0.02, [0.0] * 4])
+        return np.array(out), False
+    res = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5, fallback=False)).run(problem, 0, unchecked)
+    assert res.stop == "start in collision" and res.failed_replans == 1
+    assert not problem.is_valid(res.states[-1][None])[0]
+    res = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5)).run(problem, 0, unchecked)
+    assert res.failed_replans > 1 and not res.reached
     res = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5, max_replans=1)).run(
         problem, 0, drifting_world(problem, (0.0, 0.0)))
     assert res.stop == "replans" and res.replans == 1
 
 
+def test_replanning_on_deviation_keeps_a_plan_the_robot_stays_on():
+    problem = open_problem()
+    planner = Straight()
+    first = planner.plan(problem, 60, 0)
+    cfg = OnlineConfig(execute_s=0.5, budget_s=60, replan_deviation_m=0.05)
+    # no drift: the first plan is executed to the goal, segment after segment, never replaced
+    res = OnlineExecutor(planner, cfg).run(problem, 0, drifting_world(problem, (0.0, 0.0)), first_plan=first)
+    assert res.reached and res.replans == 0 and len(planner.calls) == 1
+    np.testing.assert_allclose(res.states, first.states[: len(res.states)])
+    # a drift of 0.5 mm per step leaves the plan by 5 cm every 100 steps: replans, though fewer
+    # than one per 0.5 s segment
+    always = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5, budget_s=60)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.0005)), first_plan=first)
+    res = OnlineExecutor(Straight(), cfg).run(problem, 0, drifting_world(problem, (0.0, 0.0005)),
+                                              first_plan=first)
+    assert 0 < res.replans < always.replans
+
+
+def test_local_goals_follow_the_first_plan():
+    problem = open_problem()
+    planner = Straight()
+    first = planner.plan(problem, 60, 0)
+    cfg = OnlineConfig(execute_s=0.5, budget_s=60, local_goal_m=1.0, plan_budget_s=2.0)
+    res = OnlineExecutor(planner, cfg).run(problem, 0, drifting_world(problem, (0.0, 0.0005)),
+                                           first_plan=first)
+    assert res.reached and res.replans >= 2
+    k = int(round(0.5 / problem.dt))
+    far = 0
+    replans = list(zip(planner.calls[1:], planner.goals[1:], strict=True))  # [0]: the first plan
+    for i, ((start, budget, _), goal) in enumerate(replans):
+        assert budget <= 2.0
+        np.testing.assert_array_equal(start, res.states[(i + 1) * k])
+        if not np.array_equal(goal, problem.goal):  # the last stretch aims at the goal itself
+            far += 1
+            assert goal[1] == pytest.approx(first.states[0, 1], abs=1e-6)  # a point of the first plan
+            assert 0.9 < goal[0] - start[0] < 1.1  # 1 m along the plan, which runs along +x
+    assert far >= 1
+    # less than the local-goal distance left of the first plan: the goal itself
+    guide = _Guide(problem, first.states[:100], 1.0)
+    assert not np.array_equal(guide.goal(first.states[10]), problem.goal)
+    for i in range(15, 100, 5):  # one call per segment, as the executor makes them
+        goal = guide.goal(first.states[i])
+    np.testing.assert_array_equal(goal, problem.goal)
+
+
 @pytest.mark.parametrize("kw", [{"execute_s": 0}, {"budget_s": -1}, {"max_replans": -1},
-                                {"max_time_s": 0}])
+                                {"max_time_s": 0}, {"replan_deviation_m": 0.0},
+                                {"local_goal_m": -1.0}, {"plan_budget_s": float("nan")}])
 def test_bad_settings_are_named(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         OnlineConfig(**kw)
