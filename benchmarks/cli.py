@@ -114,6 +114,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # --- resolving the run arguments --------------------------------------------------------------
+def param_value(text: str):
+    """A planner parameter's VALUE on the command line: JSON where it parses (numbers, booleans,
+    lists), else the text itself (``--param``, ``track --replan-param``)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def _planner_params(items: list[str], planners: list[str]) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for item in items:
@@ -124,11 +133,7 @@ def _planner_params(items: list[str], planners: list[str]) -> dict[str, dict]:
         if planner not in planners:
             raise UsageError(f"--param {item!r}: planner {planner!r} is not in this run "
                              f"({', '.join(planners)})")
-        try:
-            parsed = json.loads(value)
-        except json.JSONDecodeError:
-            parsed = value
-        out.setdefault(planner, {})[key] = parsed
+        out.setdefault(planner, {})[key] = param_value(value)
     return out
 
 

@@ -646,17 +646,26 @@ def _list(values) -> list[str]:
     return [x.strip() for v in values or [] for x in v.split(",") if x.strip()]
 
 
+def _key_values(items: list[str], flag: str, example: str, parse) -> dict[str, Any]:
+    """``KEY=VALUE`` options as a dict, each VALUE through ``parse`` (whose ValueError means: not
+    a number); a TrackError names the bad item."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise TrackError(f"{flag} {item!r}: expected KEY=VALUE, e.g. {example}")
+        try:
+            out[key.strip()] = parse(value)
+        except ValueError:
+            raise TrackError(f"{flag} {item!r}: {value!r} is not a number") from None
+    return out
+
+
 def config_from_args(args) -> TrackConfig:
     """A :class:`TrackConfig` from the parsed ``track`` arguments (a TrackError for bad values)."""
-    perturb = {}
-    for item in args.perturb:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise TrackError(f"--perturb {item!r}: expected KEY=VALUE, e.g. mass=0.1")
-        try:
-            perturb[key.strip()] = float(value)
-        except ValueError:
-            raise TrackError(f"--perturb {item!r}: {value!r} is not a number") from None
+    from .cli import param_value
+
+    perturb = _key_values(args.perturb, "--perturb", "mass=0.1", float)
     try:
         levels = [float(x) for x in _list([args.levels])]
     except ValueError:
@@ -672,15 +681,7 @@ def config_from_args(args) -> TrackConfig:
                               ("--plan-budget", args.plan_budget, "seconds")):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise TrackError(f"{flag} must be >= 0 {unit} (0: off), got {value:g}")
-    replan_params: dict[str, Any] = {}
-    for item in args.replan_param:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise TrackError(f"--replan-param {item!r}: expected KEY=VALUE, e.g. margin=0.3")
-        try:
-            replan_params[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            replan_params[key.strip()] = value
+    replan_params = _key_values(args.replan_param, "--replan-param", "margin=0.3", param_value)
     d = Path(args.dir)
     if not (d / "results.csv").is_file():
         raise TrackError(f"no results.csv in {d}")
