@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import zlib
 from dataclasses import dataclass, field
@@ -32,8 +33,8 @@ TRACK_FILE = "tracking.csv"
 TRACK_COLUMNS = [
     "robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed", "reached",
     "collided", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
-    "duration_s", "planned_duration_s", "replans", "failed_replans", "stop", "planning_s", "reproduced",
-    "perturbation", "settings", "video", "error", "finished_at",
+    "duration_s", "planned_duration_s", "replans", "failed_replans", "rescued_replans", "stop", "planning_s",
+    "reproduced", "perturbation", "settings", "video", "error", "finished_at",
 ]
 TRACK_KEY = ("robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed")
 #: The car's feedback controller behind ``tracker``: the better of the two on the validation
@@ -80,6 +81,8 @@ class TrackConfig:
     local_goal_m: float | None = None
     plan_budget_s: float | None = None
     replan_params: dict[str, Any] = field(default_factory=dict)
+    # planner parameters of the retries of a failed replan, in order (None: the robot's default)
+    retry_params: list[dict[str, Any]] | None = None
     video: bool = False
     video_limit: int = 2
 
@@ -106,6 +109,14 @@ def replan_settings(robot: str, cfg: TrackConfig, trial_params: dict | None = No
         kw[k] = float(v) if v else None
     kw["execute_s"] = kw["execute_s"] or 2.0
     return kw, {**(trial_params or {}), **d.get("replan_params", {}), **cfg.replan_params}
+
+
+def retry_settings(robot: str, cfg: TrackConfig, params: dict) -> list[dict]:
+    """The planner parameters of each retry of a failed replan: the replans' ``params`` with
+    each of ``cfg.retry_params`` (the robot's ``retry_params`` default when None) over them."""
+    rungs = REPLAN_DEFAULTS.get(robot, {}).get("retry_params", []) if cfg.retry_params is None \
+        else cfg.retry_params
+    return [{**params, **r} for r in rungs]
 
 
 def perturbation_for(robot: str, options: dict[str, float]):
@@ -316,15 +327,20 @@ def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
     trial = json.loads(row.get("params") or "{}")
     kw, params = replan_settings(row["robot"], cfg, trial)
     planner = replanner.planner(row["planner"], params)
+    retries = retry_settings(row["robot"], cfg, params)
     first = PlanResult(True, v.states, v.actions)
-    ex = OnlineExecutor(planner, OnlineConfig(budget_s=budget, **kw))
+    ex = OnlineExecutor(planner, OnlineConfig(budget_s=budget, **kw),
+                        retry=[replanner.planner(row["planner"], p) for p in retries])
     res = ex.run(problem, int(row["seed"]), world_run, first_plan=first)
+    settings = {"budget_s": budget, **{k: v for k, v in kw.items() if v},
+                **{f"replan.{k}": v for k, v in params.items() if trial.get(k, None) != v}}
+    if retries:
+        settings["retry"] = [{k: v for k, v in p.items() if params.get(k, None) != v} for p in retries]
     out = summarise(problem, v.states, res.states, res.collided,
-                    {"replans": res.replans, "failed_replans": res.failed_replans, "stop": res.stop,
+                    {"replans": res.replans, "failed_replans": res.failed_replans,
+                     "rescued_replans": res.rescued, "stop": res.stop,
                      "planning_s": res.planning_s, "plans": res.plans,
-                     "settings": json.dumps({"budget_s": budget, **{k: v for k, v in kw.items() if v},
-                                             **{f"replan.{k}": v for k, v in params.items()
-                                                if trial.get(k, None) != v}}, sort_keys=True)})
+                     "settings": json.dumps(settings, sort_keys=True)})
     return out
 
 
@@ -462,6 +478,13 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
             except (TypeError, ValueError) as exc:
                 given = ", ".join(f"{k}={v}" for k, v in cfg.replan_params.items()) or "none"
                 raise TrackError(f"replanning {row['planner']} (--replan-param: {given}): {exc}") from None
+            for p in retry_settings(robot, cfg, params):
+                try:
+                    replanner.planner(row["planner"], p)
+                except (TypeError, ValueError) as exc:
+                    given = ", ".join(f"{k}={v}" for k, v in p.items() if params.get(k, None) != v)
+                    raise TrackError(f"retrying {row['planner']}'s replans (--replan-retry: {given}): "
+                                     f"{exc}") from None
     with ResultStore(directory, TRACK_FILE, TRACK_COLUMNS, track_key) as store:
         for r in store.rows_read:
             if r.get("video"):
@@ -491,8 +514,8 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
                           "perturbation": json.dumps({k: round(f, 6) for k, f in factors.items()},
                                                      sort_keys=True)}
                 if "replans" in ex.extra:
-                    fields.update({k: ex.extra[k] for k in ("replans", "failed_replans", "stop",
-                                                            "planning_s", "settings")})
+                    fields.update({k: ex.extra[k] for k in ("replans", "failed_replans", "rescued_replans",
+                                                            "stop", "planning_s", "settings")})
                 vk = (row["planner"], c, format_value(float(lvl)))
                 if cfg.video and videos.get(vk, 0) < cfg.video_limit:
                     stem = artefact_stem(row["planner"], row["scenario"], int(row["trial"]))
@@ -524,7 +547,7 @@ def load_tracking(directory: str | Path):
     df = pd.DataFrame(scan.rows, columns=scan.header or TRACK_COLUMNS)
     for c in ("level", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
               "duration_s", "planned_duration_s", "replans", "failed_replans",
-              "planning_s"):
+              "rescued_replans", "planning_s"):
         df[c] = pd.to_numeric(df[c], errors="coerce") if c in df else np.nan  # an older file lacks some
     for c in ("reached", "collided", "reproduced"):
         df[c] = df[c].map({"True": True, "False": False, True: True, False: False})
@@ -634,12 +657,20 @@ def add_track_parser(sub) -> None:
                    help="a planner parameter of the replans (VALUE parsed as JSON), e.g. margin=0.3, "
                         "over the trial's and the robot's replan defaults (ant: margin=0.3); the "
                         "first plan stays the trial's; repeatable")
+    p.add_argument("--replan-retry", action="append", metavar="KEY=VALUE[,KEY=VALUE]", default=None,
+                   help="when a replan finds no plan, plan again at once from the same state with "
+                        "these planner parameters over the replans' (e.g. margin=0); repeatable, "
+                        "one retry each, in order; 'none' for no retries (default: none)")
     p.add_argument("--video", action="store_true",
                    help="write MP4s (GIFs without an encoder) of the first runs per planner x "
                         "controller x level under DIR/videos/")
     p.add_argument("--video-limit", type=int, default=2, metavar="N", help="videos per planner x "
                    "controller x level (default 2)")
     p.add_argument("--no-report", action="store_true", help="do not rewrite DIR's report afterwards")
+
+
+#: Splits ``KEY=VALUE,KEY=VALUE`` at the commas that start another ``KEY=`` (a JSON list's do not).
+_RUNG = re.compile(r",(?=\s*[A-Za-z_][\w.]*=)")
 
 
 def _list(values) -> list[str]:
@@ -682,6 +713,9 @@ def config_from_args(args) -> TrackConfig:
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise TrackError(f"{flag} must be >= 0 {unit} (0: off), got {value:g}")
     replan_params = _key_values(args.replan_param, "--replan-param", "margin=0.3", param_value)
+    retry_params = None if args.replan_retry is None else [
+        _key_values(_RUNG.split(item), "--replan-retry", "margin=0", param_value)
+        for item in args.replan_retry if item.strip().lower() != "none"]
     d = Path(args.dir)
     if not (d / "results.csv").is_file():
         raise TrackError(f"no results.csv in {d}")
@@ -691,7 +725,7 @@ def config_from_args(args) -> TrackConfig:
                        trials=args.trials, replan=args.replan, execute_s=args.execute_s,
                        replan_budget_s=args.replan_budget, replan_deviation_m=args.replan_deviation,
                        local_goal_m=args.local_goal, plan_budget_s=args.plan_budget,
-                       replan_params=replan_params, video=args.video,
+                       replan_params=replan_params, retry_params=retry_params, video=args.video,
                        video_limit=args.video_limit)
 
 

@@ -10,7 +10,9 @@ point. With :attr:`OnlineConfig.local_goal_m` a replan does not aim at the goal 
 of the first plan (the global plan) that far ahead of the robot, the way a navigation stack's
 local planner follows its global plan: a short query from a moving, off-plan state is solved in
 a fraction of the time of the whole one. With :attr:`OnlineConfig.fallback` a failed replan does
-not end the run: the plan being executed goes on. The planner sees only
+not end the run: the plan being executed goes on, and with ``retry`` planners (the same planner
+with other settings, such as a smaller margin) a failed replan is tried again at once from the
+same state before it falls back. The planner sees only
 :class:`~ditree_envs.problem.PlanningProblem`\\ s, each the original with another start (and
 goal).
 """
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,6 +101,8 @@ class OnlineResult:
             "time", "start in collision").
         replans: plans made after the first (failed ones included).
         failed_replans: replans that found no plan (the run went on with the previous one).
+        retried: plans ``planner`` found none for, that the ``retry`` planners tried.
+        rescued: those of them a ``retry`` planner found a plan for.
         planning_s: planning time used (the first plan included unless it was given).
         plans: the executed prefix of each plan, as ``(start step, states)``, for drawing.
     """
@@ -110,15 +114,25 @@ class OnlineResult:
     replans: int
     planning_s: float
     failed_replans: int = 0
+    retried: int = 0
+    rescued: int = 0
     plans: list[tuple[int, np.ndarray]] = field(default_factory=list)
 
 
 class OnlineExecutor:
     """Receding-horizon execution of a planner's plans (see the module docstring)."""
 
-    def __init__(self, planner: Planner, cfg: OnlineConfig | None = None):
+    def __init__(self, planner: Planner, cfg: OnlineConfig | None = None, retry: Sequence[Planner] = ()):
+        """Args:
+            planner: plans every replan (and the first plan unless one is given).
+            cfg: the loop's limits.
+            retry: planners tried in turn, from the same state and towards the same goal, when a
+                plan of ``planner`` finds no plan (each with the per-replan budget, all of it
+                counted); the first plan found is executed. A given ``first_plan`` is not retried.
+        """
         self.planner = planner
         self.cfg = cfg or OnlineConfig()
+        self.retry = tuple(retry)
 
     def run(self, problem: PlanningProblem, seed: int, execute: Execute,
             first_plan: PlanResult | None = None) -> OnlineResult:
@@ -143,18 +157,35 @@ class OnlineExecutor:
         offset = 0  # the current plan's step where the next segment starts
         guide: _Guide | None = None  # the first plan, which local goals follow
         previous = None  # (plan, step) where the plan being executed goes on, for cfg.fallback
-        failed = 0
+        failed = retried = rescued = 0
+
+        def done(reached: bool, collided: bool, stop: str) -> OnlineResult:
+            return OnlineResult(np.concatenate(executed), reached, collided, stop, replans, used,
+                                failed_replans=failed, retried=retried, rescued=rescued, plans=plans)
+
         while True:
             if plan is None:
                 left = cfg.budget_s - used
                 if left <= 0:
-                    return self._result(executed, False, False, "budget", replans, used, plans, failed)
-                plan, why, took = self._replan(problem, state, guide, left, seed + replans)
+                    return done(False, False, "budget")
+                goal = problem.goal if guide is None else guide.goal(state)
+                plan, why, took = self._replan(self.planner, problem, state, goal, left, seed + replans)
                 used += took
+                if why == "plan failed" and self.retry:
+                    retried += 1
+                    for alt in self.retry:
+                        if used >= cfg.budget_s:
+                            break
+                        plan, why, took = self._replan(alt, problem, state, goal, cfg.budget_s - used,
+                                                       seed + replans)
+                        used += took
+                        if not why:
+                            rescued += 1
+                            break
                 if why:
                     failed += 1
                     if previous is None or previous[1] >= len(previous[0].actions):
-                        return self._result(executed, False, False, why, replans, used, plans, failed)
+                        return done(False, False, why)
                     plan, offset = previous  # go on with the plan being executed
             if guide is None and cfg.local_goal_m is not None:
                 guide = _Guide(problem, np.asarray(plan.states), cfg.local_goal_m)
@@ -171,31 +202,30 @@ class OnlineExecutor:
             if reached.any():
                 j = int(np.argmax(reached)) + 1
                 executed.append(states[1: j + 1])
-                return self._result(executed, True, False, "goal", replans, used, plans, failed)
+                return done(True, False, "goal")
             executed.append(states[1:])
             step += len(states) - 1
             state = states[-1].copy()
             if collided:
-                return self._result(executed, False, True, "collision", replans, used, plans, failed)
+                return done(False, True, "collision")
             if step >= limit_steps:
-                return self._result(executed, False, False, "time", replans, used, plans, failed)
+                return done(False, False, "time")
             if len(states) - 1 < len(acts):  # the world stopped early without saying why
-                return self._result(executed, False, True, "collision", replans, used, plans, failed)
+                return done(False, True, "collision")
             if cfg.replan_deviation_m is not None:
                 near = self._nearest(problem, plan_states, state, 2 * n + 1)
                 if near is not None and offset + near < len(plan.actions):
                     offset += near
                     continue
             if replans >= cfg.max_replans:
-                return self._result(executed, False, False, "replans", replans, used, plans, failed)
+                return done(False, False, "replans")
             replans += 1
             previous = (plan, offset + n) if cfg.fallback else None
             plan, offset = None, 0
 
-    def _replan(self, problem: PlanningProblem, state: np.ndarray, guide: _Guide | None, budget_s: float,
-                seed: int) -> tuple[PlanResult | None, str, float]:
+    def _replan(self, planner: Planner, problem: PlanningProblem, state: np.ndarray, goal: np.ndarray,
+                budget_s: float, seed: int) -> tuple[PlanResult | None, str, float]:
         """(plan, why it failed: "" or "start in collision" or "plan failed", seconds planned)."""
-        goal = problem.goal if guide is None else guide.goal(state)
         try:
             sub = dataclasses.replace(problem, start=state, goal=goal)
         except ValueError:  # the planner's model finds the reached state in collision
@@ -203,7 +233,7 @@ class OnlineExecutor:
         if self.cfg.plan_budget_s is not None:
             budget_s = min(budget_s, self.cfg.plan_budget_s)
         t0 = time.perf_counter()
-        plan = self.planner.plan(sub, budget_s, seed)
+        plan = planner.plan(sub, budget_s, seed)
         took = time.perf_counter() - t0
         return plan, "" if plan.success and len(plan.actions) else "plan failed", took
 
@@ -215,11 +245,6 @@ class OnlineExecutor:
         d = np.linalg.norm(xy - problem.robot.position(state[None])[0], axis=1)
         i = int(np.argmin(d))
         return i if d[i] <= self.cfg.replan_deviation_m else None
-
-    @staticmethod
-    def _result(executed, reached, collided, stop, replans, used, plans, failed=0) -> OnlineResult:
-        return OnlineResult(np.concatenate(executed), reached, collided, stop, replans, used,
-                            failed_replans=failed, plans=plans)
 
 
 class _Guide:

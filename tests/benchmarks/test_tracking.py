@@ -184,6 +184,10 @@ def test_replanning_settings_reach_the_executor(solved_folder):
     with pytest.raises(TrackError, match="label"):  # the weave planner takes no parameters
         run_tracking(cfg, echo=False)
     cfg.replan_params = {}
+    cfg.retry_params = [{"label": "x"}]
+    with pytest.raises(TrackError, match="--replan-retry: label=x"):  # a retry's bad parameter too
+        run_tracking(cfg, echo=False)
+    cfg.retry_params = None
     assert run_tracking(cfg, echo=False)["runs"] == 1
     row = load_tracking(solved_folder).iloc[0]
     # the tracked car stays within 1 m of its plan: segment after segment of the first plan, no
@@ -227,6 +231,23 @@ def test_track_imports_the_plugins_the_run_recorded(tmp_path, scenario_file, cap
     (out / TRACK_FILE).unlink()
     with pytest.raises(TrackError, match="weave_plugin.py"):
         run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
+
+
+def test_replan_retry_rungs_parse_and_lay_over_the_replans_parameters(tmp_path, solved_folder):
+    from benchmarks.cli import build_parser
+    from benchmarks.tracking import config_from_args, retry_settings
+
+    def cfg_of(*flags):
+        return config_from_args(build_parser().parse_args(["track", str(solved_folder), *flags]))
+
+    assert cfg_of().retry_params is None  # the robot's default
+    assert cfg_of("--replan-retry", "none").retry_params == []
+    cfg = cfg_of("--replan-retry", "margin=0.1,batch_size=16", "--replan-retry", "margin=0,shape=[1,2]")
+    assert cfg.retry_params == [{"margin": 0.1, "batch_size": 16}, {"margin": 0, "shape": [1, 2]}]
+    assert retry_settings("ant", cfg, {"margin": 0.3, "k": 1}) == [
+        {"margin": 0.1, "batch_size": 16, "k": 1}, {"margin": 0, "shape": [1, 2], "k": 1}]
+    with pytest.raises(TrackError, match="--replan-retry 'margin'"):
+        cfg_of("--replan-retry", "margin")
 
 
 def test_replan_settings_are_the_robots_unless_told_otherwise(tmp_path):

@@ -104,6 +104,32 @@ def test_a_failed_replan_and_a_spent_budget_stop_the_run():
     assert res.stop == "replans" and res.replans == 1
 
 
+def test_a_failed_replan_is_retried_with_the_retry_planners_in_turn():
+    problem = open_problem()
+    world = drifting_world(problem, (0.0, 0.0005))
+    never, rescuer = Straight(fail_after=0), Straight()
+    res = OnlineExecutor(Straight(fail_after=1), OnlineConfig(execute_s=0.5, fallback=False),
+                         retry=[never, rescuer]).run(problem, 7, world)
+    # every replan but the first planner's first fails; the retries start from the same state
+    # towards the same goal with the same seed, the first that plans is executed
+    assert res.reached and res.stop == "goal" and res.failed_replans == 0
+    assert res.retried == res.rescued == res.replans >= 2
+    assert len(never.calls) == len(rescuer.calls) == res.replans
+    for (s1, _, seed1), (s2, _, seed2), g1, g2 in zip(never.calls, rescuer.calls, never.goals, rescuer.goals):
+        np.testing.assert_array_equal(s1, s2)
+        np.testing.assert_array_equal(g1, g2)
+        assert seed1 == seed2
+    # retries that fail too: the replan failed (and without the fallback, the run stops)
+    res = OnlineExecutor(Straight(fail_after=1), OnlineConfig(execute_s=0.5, fallback=False),
+                         retry=[Straight(fail_after=0)]).run(problem, 7, world)
+    assert res.stop == "plan failed" and res.retried == 1 and res.rescued == 0 and res.failed_replans == 1
+    # a first plan the executor makes is retried too
+    first = Straight()
+    res = OnlineExecutor(Straight(fail_after=0), OnlineConfig(execute_s=0.5, max_replans=0),
+                         retry=[first]).run(problem, 7, world)
+    assert res.stop == "replans" and len(first.calls) == 1 and res.retried == res.rescued == 1
+
+
 def test_replanning_on_deviation_keeps_a_plan_the_robot_stays_on():
     problem = open_problem()
     planner = Straight()
