@@ -80,6 +80,7 @@ class TrackConfig:
     replan_deviation_m: float | None = None
     local_goal_m: float | None = None
     plan_budget_s: float | None = None
+    retry_budget_s: float | None = None
     replan_params: dict[str, Any] = field(default_factory=dict)
     # planner parameters of the retries of a failed replan, in order (None: the robot's default)
     retry_params: list[dict[str, Any]] | None = None
@@ -103,7 +104,7 @@ def replan_settings(robot: str, cfg: TrackConfig, trial_params: dict | None = No
     parameters are the trial's, then the robot's replan defaults, then ``cfg.replan_params``."""
     d = REPLAN_DEFAULTS.get(robot, {})
     kw: dict[str, float | None] = {}
-    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s"):
+    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s", "retry_budget_s"):
         v = getattr(cfg, k)
         v = d.get(k) if v is None else v
         kw[k] = float(v) if v else None
@@ -653,6 +654,8 @@ def add_track_parser(sub) -> None:
     p.add_argument("--plan-budget", type=float, metavar="S",
                    help="planning time of one replan at most (default: ant 2; car 0 = what is left "
                         "of --replan-budget)")
+    p.add_argument("--retry-budget", type=float, metavar="S",
+                   help="planning time of each --replan-retry at most (default and 0: as --plan-budget)")
     p.add_argument("--replan-param", action="append", metavar="KEY=VALUE", default=[],
                    help="a planner parameter of the replans (VALUE parsed as JSON), e.g. margin=0.3, "
                         "over the trial's and the robot's replan defaults (ant: margin=0.3); the "
@@ -709,7 +712,8 @@ def config_from_args(args) -> TrackConfig:
         raise TrackError(f"--replan-budget must be > 0 seconds, got {args.replan_budget:g}")
     for flag, value, unit in (("--replan-deviation", args.replan_deviation, "metres"),
                               ("--local-goal", args.local_goal, "metres"),
-                              ("--plan-budget", args.plan_budget, "seconds")):
+                              ("--plan-budget", args.plan_budget, "seconds"),
+                              ("--retry-budget", args.retry_budget, "seconds")):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise TrackError(f"{flag} must be >= 0 {unit} (0: off), got {value:g}")
     replan_params = _key_values(args.replan_param, "--replan-param", "margin=0.3", param_value)
@@ -725,6 +729,7 @@ def config_from_args(args) -> TrackConfig:
                        trials=args.trials, replan=args.replan, execute_s=args.execute_s,
                        replan_budget_s=args.replan_budget, replan_deviation_m=args.replan_deviation,
                        local_goal_m=args.local_goal, plan_budget_s=args.plan_budget,
+                       retry_budget_s=args.retry_budget,
                        replan_params=replan_params, retry_params=retry_params, video=args.video,
                        video_limit=args.video_limit)
 

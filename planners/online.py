@@ -57,6 +57,8 @@ class OnlineConfig:
             at the goal when no such point is left.
         plan_budget_s: planning time of one replan at most (None: all that is left of
             ``budget_s``).
+        retry_budget_s: planning time of each retry of a failed replan at most (None: as
+            ``plan_budget_s``); see :class:`OnlineExecutor`'s ``retry``.
         fallback: when a replan fails (no plan, or the reached state is in collision for the
             planner's model), go on with the rest of the plan being executed (as an MPC shifts
             its last solution when the solver fails) and try again after the next segment; the
@@ -70,6 +72,7 @@ class OnlineConfig:
     replan_deviation_m: float | None = None
     local_goal_m: float | None = None
     plan_budget_s: float | None = None
+    retry_budget_s: float | None = None
     fallback: bool = True
 
     def __post_init__(self) -> None:
@@ -84,7 +87,7 @@ class OnlineConfig:
         if self.replan_deviation_m is not None and not (np.isfinite(self.replan_deviation_m)
                                                         and self.replan_deviation_m > 0):
             raise ValueError(f"replan_deviation_m must be > 0 metres or None, got {self.replan_deviation_m}")
-        for name in ("local_goal_m", "plan_budget_s"):
+        for name in ("local_goal_m", "plan_budget_s", "retry_budget_s"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0 or None, got {v}")
@@ -177,7 +180,7 @@ class OnlineExecutor:
                         if used >= cfg.budget_s:
                             break
                         plan, why, took = self._replan(alt, problem, state, goal, cfg.budget_s - used,
-                                                       seed + replans)
+                                                       seed + replans, retry=True)
                         used += took
                         if not why:
                             rescued += 1
@@ -224,14 +227,17 @@ class OnlineExecutor:
             plan, offset = None, 0
 
     def _replan(self, planner: Planner, problem: PlanningProblem, state: np.ndarray, goal: np.ndarray,
-                budget_s: float, seed: int) -> tuple[PlanResult | None, str, float]:
+                budget_s: float, seed: int, retry: bool = False) -> tuple[PlanResult | None, str, float]:
         """(plan, why it failed: "" or "start in collision" or "plan failed", seconds planned)."""
         try:
             sub = dataclasses.replace(problem, start=state, goal=goal)
         except ValueError:  # the planner's model finds the reached state in collision
             return None, "start in collision", 0.0
-        if self.cfg.plan_budget_s is not None:
-            budget_s = min(budget_s, self.cfg.plan_budget_s)
+        cap = self.cfg.plan_budget_s
+        if retry and self.cfg.retry_budget_s is not None:
+            cap = self.cfg.retry_budget_s
+        if cap is not None:
+            budget_s = min(budget_s, cap)
         t0 = time.perf_counter()
         plan = planner.plan(sub, budget_s, seed)
         took = time.perf_counter() - t0

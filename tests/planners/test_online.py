@@ -119,6 +119,11 @@ def test_a_failed_replan_is_retried_with_the_retry_planners_in_turn():
         np.testing.assert_array_equal(s1, s2)
         np.testing.assert_array_equal(g1, g2)
         assert seed1 == seed2
+    # each retry has its own cap, the first planner keeps plan_budget_s
+    never, rescuer, first = Straight(fail_after=0), Straight(), Straight(fail_after=1)
+    OnlineExecutor(first, OnlineConfig(execute_s=0.5, plan_budget_s=0.5, retry_budget_s=2.0),
+                   retry=[never, rescuer]).run(problem, 7, world)
+    assert {c[1] for c in first.calls} == {0.5} and {c[1] for c in never.calls + rescuer.calls} == {2.0}
     # retries that fail too: the replan failed (and without the fallback, the run stops)
     res = OnlineExecutor(Straight(fail_after=1), OnlineConfig(execute_s=0.5, fallback=False),
                          retry=[Straight(fail_after=0)]).run(problem, 7, world)
