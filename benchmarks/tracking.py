@@ -33,8 +33,8 @@ TRACK_FILE = "tracking.csv"
 TRACK_COLUMNS = [
     "robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed", "reached",
     "collided", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
-    "duration_s", "planned_duration_s", "replans", "failed_replans", "rescued_replans", "stop", "planning_s",
-    "reproduced", "perturbation", "settings", "video", "error", "finished_at",
+    "duration_s", "planned_duration_s", "replans", "failed_replans", "rescued_replans", "kept_plans",
+    "stop", "planning_s", "reproduced", "perturbation", "settings", "video", "error", "finished_at",
 ]
 TRACK_KEY = ("robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed")
 #: The car's feedback controller behind ``tracker``: the better of the two on the validation
@@ -81,6 +81,7 @@ class TrackConfig:
     local_goal_m: float | None = None
     plan_budget_s: float | None = None
     retry_budget_s: float | None = None
+    keep_s: float | None = None
     replan_params: dict[str, Any] = field(default_factory=dict)
     # planner parameters of the retries of a failed replan, in order (None: the robot's default)
     retry_params: list[dict[str, Any]] | None = None
@@ -104,7 +105,7 @@ def replan_settings(robot: str, cfg: TrackConfig, trial_params: dict | None = No
     parameters are the trial's, then the robot's replan defaults, then ``cfg.replan_params``."""
     d = REPLAN_DEFAULTS.get(robot, {})
     kw: dict[str, float | None] = {}
-    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s", "retry_budget_s"):
+    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s", "retry_budget_s", "keep_s"):
         v = getattr(cfg, k)
         v = d.get(k) if v is None else v
         kw[k] = float(v) if v else None
@@ -330,7 +331,8 @@ def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
     planner = replanner.planner(row["planner"], params)
     retries = retry_settings(row["robot"], cfg, params)
     first = PlanResult(True, v.states, v.actions)
-    ex = OnlineExecutor(planner, OnlineConfig(budget_s=budget, **kw),
+    keep = {"keep_margin_m": float(params.get("margin", 0.0))} if kw.get("keep_s") else {}
+    ex = OnlineExecutor(planner, OnlineConfig(budget_s=budget, **kw, **keep),
                         retry=[replanner.planner(row["planner"], p) for p in retries])
     res = ex.run(problem, int(row["seed"]), world_run, first_plan=first)
     settings = {"budget_s": budget, **{k: v for k, v in kw.items() if v},
@@ -339,7 +341,7 @@ def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
         settings["retry"] = [{k: v for k, v in p.items() if params.get(k, None) != v} for p in retries]
     out = summarise(problem, v.states, res.states, res.collided,
                     {"replans": res.replans, "failed_replans": res.failed_replans,
-                     "rescued_replans": res.rescued, "stop": res.stop,
+                     "rescued_replans": res.rescued, "kept_plans": res.kept, "stop": res.stop,
                      "planning_s": res.planning_s, "plans": res.plans,
                      "settings": json.dumps(settings, sort_keys=True)})
     return out
@@ -516,7 +518,8 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
                                                      sort_keys=True)}
                 if "replans" in ex.extra:
                     fields.update({k: ex.extra[k] for k in ("replans", "failed_replans", "rescued_replans",
-                                                            "stop", "planning_s", "settings")})
+                                                            "kept_plans", "stop", "planning_s",
+                                                            "settings")})
                 vk = (row["planner"], c, format_value(float(lvl)))
                 if cfg.video and videos.get(vk, 0) < cfg.video_limit:
                     stem = artefact_stem(row["planner"], row["scenario"], int(row["trial"]))
@@ -548,7 +551,7 @@ def load_tracking(directory: str | Path):
     df = pd.DataFrame(scan.rows, columns=scan.header or TRACK_COLUMNS)
     for c in ("level", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
               "duration_s", "planned_duration_s", "replans", "failed_replans",
-              "rescued_replans", "planning_s"):
+              "rescued_replans", "kept_plans", "planning_s"):
         df[c] = pd.to_numeric(df[c], errors="coerce") if c in df else np.nan  # an older file lacks some
     for c in ("reached", "collided", "reproduced"):
         df[c] = df[c].map({"True": True, "False": False, True: True, False: False})
@@ -654,6 +657,11 @@ def add_track_parser(sub) -> None:
     p.add_argument("--plan-budget", type=float, metavar="S",
                    help="planning time of one replan at most (default: ant 2; car 0 = what is left "
                         "of --replan-budget)")
+    p.add_argument("--keep", type=float, metavar="S", dest="keep_s",
+                   help="after a segment, keep the rest of the plan, run again from the reached state "
+                        "on the planner's model, while it is valid with the replans' margin, reaches "
+                        "its goal and has at least S seconds left, instead of replanning (default "
+                        "and 0: replan after every segment)")
     p.add_argument("--retry-budget", type=float, metavar="S",
                    help="planning time of each --replan-retry at most (default and 0: as --plan-budget)")
     p.add_argument("--replan-param", action="append", metavar="KEY=VALUE", default=[],
@@ -713,7 +721,8 @@ def config_from_args(args) -> TrackConfig:
     for flag, value, unit in (("--replan-deviation", args.replan_deviation, "metres"),
                               ("--local-goal", args.local_goal, "metres"),
                               ("--plan-budget", args.plan_budget, "seconds"),
-                              ("--retry-budget", args.retry_budget, "seconds")):
+                              ("--retry-budget", args.retry_budget, "seconds"),
+                              ("--keep", args.keep_s, "seconds")):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise TrackError(f"{flag} must be >= 0 {unit} (0: off), got {value:g}")
     replan_params = _key_values(args.replan_param, "--replan-param", "margin=0.3", param_value)
@@ -729,7 +738,7 @@ def config_from_args(args) -> TrackConfig:
                        trials=args.trials, replan=args.replan, execute_s=args.execute_s,
                        replan_budget_s=args.replan_budget, replan_deviation_m=args.replan_deviation,
                        local_goal_m=args.local_goal, plan_budget_s=args.plan_budget,
-                       retry_budget_s=args.retry_budget,
+                       retry_budget_s=args.retry_budget, keep_s=args.keep_s,
                        replan_params=replan_params, retry_params=retry_params, video=args.video,
                        video_limit=args.video_limit)
 

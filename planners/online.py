@@ -59,6 +59,12 @@ class OnlineConfig:
             ``budget_s``).
         retry_budget_s: planning time of each retry of a failed replan at most (None: as
             ``plan_budget_s``); see :class:`OnlineExecutor`'s ``retry``.
+        keep_s: None: off. Seconds: after a segment, the rest of the plan being executed is run
+            again from the reached state on the planner's model (its actions, open loop); while
+            that run is valid (with ``keep_margin_m``), still reaches the goal the plan was made
+            for, and has at least ``keep_s`` seconds left, it is the plan (no replan). Its time
+            counts as planning.
+        keep_margin_m: the clearance from the walls a kept plan keeps (as a planner's ``margin``).
         fallback: when a replan fails (no plan, or the reached state is in collision for the
             planner's model), go on with the rest of the plan being executed (as an MPC shifts
             its last solution when the solver fails) and try again after the next segment; the
@@ -73,6 +79,8 @@ class OnlineConfig:
     local_goal_m: float | None = None
     plan_budget_s: float | None = None
     retry_budget_s: float | None = None
+    keep_s: float | None = None
+    keep_margin_m: float = 0.0
     fallback: bool = True
 
     def __post_init__(self) -> None:
@@ -87,7 +95,9 @@ class OnlineConfig:
         if self.replan_deviation_m is not None and not (np.isfinite(self.replan_deviation_m)
                                                         and self.replan_deviation_m > 0):
             raise ValueError(f"replan_deviation_m must be > 0 metres or None, got {self.replan_deviation_m}")
-        for name in ("local_goal_m", "plan_budget_s", "retry_budget_s"):
+        if not (np.isfinite(self.keep_margin_m) and self.keep_margin_m >= 0):
+            raise ValueError(f"keep_margin_m must be >= 0 metres, got {self.keep_margin_m}")
+        for name in ("local_goal_m", "plan_budget_s", "retry_budget_s", "keep_s"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0 or None, got {v}")
@@ -106,6 +116,8 @@ class OnlineResult:
         failed_replans: replans that found no plan (the run went on with the previous one).
         retried: plans ``planner`` found none for, that the ``retry`` planners tried.
         rescued: those of them a ``retry`` planner found a plan for.
+        kept: segments after which the rest of the plan, run again from the reached state, was
+            kept instead of a replan (``keep_s``).
         planning_s: planning time used (the first plan included unless it was given).
         plans: the executed prefix of each plan, as ``(start step, states)``, for drawing.
     """
@@ -119,6 +131,7 @@ class OnlineResult:
     failed_replans: int = 0
     retried: int = 0
     rescued: int = 0
+    kept: int = 0
     plans: list[tuple[int, np.ndarray]] = field(default_factory=list)
 
 
@@ -160,11 +173,13 @@ class OnlineExecutor:
         offset = 0  # the current plan's step where the next segment starts
         guide: _Guide | None = None  # the first plan, which local goals follow
         previous = None  # (plan, step) where the plan being executed goes on, for cfg.fallback
-        failed = retried = rescued = 0
+        failed = retried = rescued = kept = 0
+        target = problem.goal  # the goal the plan being executed was made for
 
         def done(reached: bool, collided: bool, stop: str) -> OnlineResult:
             return OnlineResult(np.concatenate(executed), reached, collided, stop, replans, used,
-                                failed_replans=failed, retried=retried, rescued=rescued, plans=plans)
+                                failed_replans=failed, retried=retried, rescued=rescued, kept=kept,
+                                plans=plans)
 
         while True:
             if plan is None:
@@ -172,6 +187,7 @@ class OnlineExecutor:
                 if left <= 0:
                     return done(False, False, "budget")
                 goal = problem.goal if guide is None else guide.goal(state)
+                target = goal
                 plan, why, took = self._replan(self.planner, problem, state, goal, left, seed + replans)
                 used += took
                 if why == "plan failed" and self.retry:
@@ -189,7 +205,7 @@ class OnlineExecutor:
                     failed += 1
                     if previous is None or previous[1] >= len(previous[0].actions):
                         return done(False, False, why)
-                    plan, offset = previous  # go on with the plan being executed
+                    plan, offset, target = previous  # go on with the plan being executed
             if guide is None and cfg.local_goal_m is not None:
                 guide = _Guide(problem, np.asarray(plan.states), cfg.local_goal_m)
             if limit_steps is None:
@@ -220,10 +236,18 @@ class OnlineExecutor:
                 if near is not None and offset + near < len(plan.actions):
                     offset += near
                     continue
+            if cfg.keep_s is not None:
+                t0 = time.perf_counter()
+                rest = self._keep(problem, state, np.asarray(plan.actions)[offset + n:], target)
+                used += time.perf_counter() - t0
+                if rest is not None:
+                    kept += 1
+                    plan, offset = rest, 0
+                    continue
             if replans >= cfg.max_replans:
                 return done(False, False, "replans")
             replans += 1
-            previous = (plan, offset + n) if cfg.fallback else None
+            previous = (plan, offset + n, target) if cfg.fallback else None
             plan, offset = None, 0
 
     def _replan(self, planner: Planner, problem: PlanningProblem, state: np.ndarray, goal: np.ndarray,
@@ -242,6 +266,26 @@ class OnlineExecutor:
         plan = planner.plan(sub, budget_s, seed)
         took = time.perf_counter() - t0
         return plan, "" if plan.success and len(plan.actions) else "plan failed", took
+
+    def _keep(self, problem: PlanningProblem, state: np.ndarray, actions: np.ndarray,
+              target: np.ndarray) -> PlanResult | None:
+        """The rest of a plan run again from ``state`` on the planner's model, or None when it is
+        too short, leaves the valid states (those of the replans' problem from ``state``, with
+        ``keep_margin_m``) or no longer reaches ``target``."""
+        if len(actions) * problem.dt < self.cfg.keep_s:
+            return None
+        try:
+            keeper = dataclasses.replace(problem, start=state, goal=target, margin=self.cfg.keep_margin_m)
+        except ValueError:  # the reached state is in collision for the model: a replan says so
+            return None
+        states = keeper.propagate(state[None], actions[None])[0]
+        near = keeper.goal_reached(states[1:])
+        if not near.any():
+            return None
+        j = int(np.argmax(near)) + 1  # up to the first state in the target's disc
+        if not keeper.is_valid(states[1: j + 1]).all():
+            return None
+        return PlanResult(True, states[: j + 1], actions[:j])
 
     def _nearest(self, problem: PlanningProblem, plan_states: np.ndarray, state: np.ndarray,
                  window: int) -> int | None:

@@ -135,6 +135,32 @@ def test_a_failed_replan_is_retried_with_the_retry_planners_in_turn():
     assert res.stop == "replans" and len(first.calls) == 1 and res.retried == res.rescued == 1
 
 
+def test_a_plan_that_still_works_from_the_reached_state_is_kept():
+    problem = open_problem()
+    planner = Straight()
+    cfg = OnlineConfig(execute_s=0.5, keep_s=0.5)
+    # no drift: the rest of the first plan, run again from each reached state, is the plan
+    res = OnlineExecutor(planner, cfg).run(problem, 0, drifting_world(problem, (0.0, 0.0)))
+    # (but for the last half second, shorter than keep_s)
+    assert res.reached and res.replans <= 1 and res.kept >= 2 and len(planner.calls) == res.replans + 1
+    # a drift towards the wall: the rest, run again from where the car is, drifts with it; with
+    # a margin wider than the car's clearance (the rest may then go no deeper than half of it,
+    # as a plan from there would) it is never kept, and the car replans after every segment
+    loose = OnlineExecutor(Straight(), cfg).run(problem, 0, drifting_world(problem, (0.0, 0.002)))
+    tight = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5, keep_s=0.5, keep_margin_m=0.8)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.002)))
+    assert loose.reached and tight.reached and loose.kept >= 2 and tight.kept == 0
+    assert tight.replans == loose.replans + loose.kept
+    # a rest shorter than keep_s is not kept
+    res = OnlineExecutor(Straight(), OnlineConfig(execute_s=0.5, keep_s=1000.0)).run(
+        problem, 0, drifting_world(problem, (0.0, 0.0)))
+    assert res.kept == 0 and res.replans >= 2
+    with pytest.raises(ValueError, match="keep_margin_m"):
+        OnlineConfig(keep_margin_m=-1.0)
+    with pytest.raises(ValueError, match="keep_s"):
+        OnlineConfig(keep_s=0.0)
+
+
 def test_replanning_on_deviation_keeps_a_plan_the_robot_stays_on():
     problem = open_problem()
     planner = Straight()
