@@ -82,6 +82,7 @@ class TrackConfig:
     plan_budget_s: float | None = None
     retry_budget_s: float | None = None
     keep_s: float | None = None
+    keep_tolerance_m: float | None = None
     replan_params: dict[str, Any] = field(default_factory=dict)
     # planner parameters of the retries of a failed replan, in order (None: the robot's default)
     retry_params: list[dict[str, Any]] | None = None
@@ -105,7 +106,8 @@ def replan_settings(robot: str, cfg: TrackConfig, trial_params: dict | None = No
     parameters are the trial's, then the robot's replan defaults, then ``cfg.replan_params``."""
     d = REPLAN_DEFAULTS.get(robot, {})
     kw: dict[str, float | None] = {}
-    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s", "retry_budget_s", "keep_s"):
+    for k in ("execute_s", "replan_deviation_m", "local_goal_m", "plan_budget_s", "retry_budget_s", "keep_s",
+              "keep_tolerance_m"):
         v = getattr(cfg, k)
         v = d.get(k) if v is None else v
         kw[k] = float(v) if v else None
@@ -662,6 +664,9 @@ def add_track_parser(sub) -> None:
                         "on the planner's model, while it is valid with the replans' margin, reaches "
                         "its goal and has at least S seconds left, instead of replanning (default "
                         "and 0: replan after every segment)")
+    p.add_argument("--keep-tolerance", type=float, metavar="M",
+                   help="with --keep, how near a kept plan must come to the local goal it was made for "
+                        "(default and 0: into the goal disc)")
     p.add_argument("--retry-budget", type=float, metavar="S",
                    help="planning time of each --replan-retry at most (default and 0: as --plan-budget)")
     p.add_argument("--replan-param", action="append", metavar="KEY=VALUE", default=[],
@@ -722,7 +727,8 @@ def config_from_args(args) -> TrackConfig:
                               ("--local-goal", args.local_goal, "metres"),
                               ("--plan-budget", args.plan_budget, "seconds"),
                               ("--retry-budget", args.retry_budget, "seconds"),
-                              ("--keep", args.keep_s, "seconds")):
+                              ("--keep", args.keep_s, "seconds"),
+                              ("--keep-tolerance", args.keep_tolerance, "metres")):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise TrackError(f"{flag} must be >= 0 {unit} (0: off), got {value:g}")
     replan_params = _key_values(args.replan_param, "--replan-param", "margin=0.3", param_value)
@@ -739,6 +745,7 @@ def config_from_args(args) -> TrackConfig:
                        replan_budget_s=args.replan_budget, replan_deviation_m=args.replan_deviation,
                        local_goal_m=args.local_goal, plan_budget_s=args.plan_budget,
                        retry_budget_s=args.retry_budget, keep_s=args.keep_s,
+                       keep_tolerance_m=args.keep_tolerance,
                        replan_params=replan_params, retry_params=retry_params, video=args.video,
                        video_limit=args.video_limit)
 

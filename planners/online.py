@@ -61,10 +61,15 @@ class OnlineConfig:
             ``plan_budget_s``); see :class:`OnlineExecutor`'s ``retry``.
         keep_s: None: off. Seconds: after a segment, the rest of the plan being executed is run
             again from the reached state on the planner's model (its actions, open loop); while
-            that run is valid (with ``keep_margin_m``), still reaches the goal the plan was made
-            for, and has at least ``keep_s`` seconds left, it is the plan (no replan). Its time
-            counts as planning.
+            that run is valid (with ``keep_margin_m``), still comes within ``keep_tolerance_m``
+            of the goal the plan was made for, and has at least ``keep_s`` seconds left, it is
+            the plan (up to that point; no replan). Its time counts as planning.
         keep_margin_m: the clearance from the walls a kept plan keeps (as a planner's ``margin``).
+        keep_tolerance_m: how near a kept plan must come to the goal it was made for (None: into
+            its disc, ``problem.goal_tolerance``). A local goal is a waypoint, and a plan made to
+            end just inside its disc misses it after a few centimetres of drift: a wider
+            tolerance keeps such plans, the next replan aiming past the waypoint anyway; the
+            problem's own goal is always the disc.
         fallback: when a replan fails (no plan, or the reached state is in collision for the
             planner's model), go on with the rest of the plan being executed (as an MPC shifts
             its last solution when the solver fails) and try again after the next segment; the
@@ -81,6 +86,7 @@ class OnlineConfig:
     retry_budget_s: float | None = None
     keep_s: float | None = None
     keep_margin_m: float = 0.0
+    keep_tolerance_m: float | None = None
     fallback: bool = True
 
     def __post_init__(self) -> None:
@@ -97,7 +103,7 @@ class OnlineConfig:
             raise ValueError(f"replan_deviation_m must be > 0 metres or None, got {self.replan_deviation_m}")
         if not (np.isfinite(self.keep_margin_m) and self.keep_margin_m >= 0):
             raise ValueError(f"keep_margin_m must be >= 0 metres, got {self.keep_margin_m}")
-        for name in ("local_goal_m", "plan_budget_s", "retry_budget_s", "keep_s"):
+        for name in ("local_goal_m", "plan_budget_s", "retry_budget_s", "keep_s", "keep_tolerance_m"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0 or None, got {v}")
@@ -271,7 +277,7 @@ class OnlineExecutor:
               target: np.ndarray) -> PlanResult | None:
         """The rest of a plan run again from ``state`` on the planner's model, or None when it is
         too short, leaves the valid states (those of the replans' problem from ``state``, with
-        ``keep_margin_m``) or no longer reaches ``target``."""
+        ``keep_margin_m``) or no longer comes within the keep tolerance of ``target``."""
         if len(actions) * problem.dt < self.cfg.keep_s:
             return None
         try:
@@ -279,7 +285,10 @@ class OnlineExecutor:
         except ValueError:  # the reached state is in collision for the model: a replan says so
             return None
         states = keeper.propagate(state[None], actions[None])[0]
-        near = keeper.goal_reached(states[1:])
+        tol = self.cfg.keep_tolerance_m
+        if tol is None or np.array_equal(target, problem.goal):
+            tol = problem.goal_tolerance
+        near = keeper.goal_distance(states[1:]) < tol
         if not near.any():
             return None
         j = int(np.argmax(near)) + 1  # up to the first state in the target's disc

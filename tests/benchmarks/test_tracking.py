@@ -262,5 +262,6 @@ def test_replan_settings_are_the_robots_unless_told_otherwise(tmp_path):
     assert kw["execute_s"] == 1.0 and kw["local_goal_m"] is None and params["margin"] == 0.1  # 0: off
     kw, params = replan_settings("car", TrackConfig(tmp_path), {"margin": 0.06})
     assert kw == {"execute_s": 2.0, "replan_deviation_m": None, "local_goal_m": None, "plan_budget_s": None,
-                  "retry_budget_s": None, "keep_s": None}
+                  "retry_budget_s": None, "keep_s": None,
+                  "keep_tolerance_m": None}
     assert params == {"margin": 0.06}
