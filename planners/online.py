@@ -12,7 +12,9 @@ local planner follows its global plan: a short query from a moving, off-plan sta
 a fraction of the time of the whole one. With :attr:`OnlineConfig.fallback` a failed replan does
 not end the run: the plan being executed goes on, and with ``retry`` planners (the same planner
 with other settings, such as a smaller margin) a failed replan is tried again at once from the
-same state before it falls back. The planner sees only
+same state before it falls back. With :attr:`OnlineConfig.keep_s` a segment is followed by a
+replan only when the rest of the plan, run again from the reached state on the planner's model,
+no longer works (it leaves the valid states or no longer leads to its goal). The planner sees only
 :class:`~ditree_envs.problem.PlanningProblem`\\ s, each the original with another start (and
 goal).
 """
@@ -178,7 +180,7 @@ class OnlineExecutor:
         plan = first_plan
         offset = 0  # the current plan's step where the next segment starts
         guide: _Guide | None = None  # the first plan, which local goals follow
-        previous = None  # (plan, step) where the plan being executed goes on, for cfg.fallback
+        previous = None  # (plan, step, target) where the plan being executed goes on, for cfg.fallback
         failed = retried = rescued = kept = 0
         target = problem.goal  # the goal the plan being executed was made for
 
