@@ -123,6 +123,15 @@ def retry_settings(robot: str, cfg: TrackConfig, params: dict) -> list[dict]:
     return [{**params, **r} for r in rungs]
 
 
+def _changed(over: dict, base: dict) -> dict:
+    """The items of ``over`` that ``base`` lacks or holds another value for."""
+    return {k: v for k, v in over.items() if base.get(k, None) != v}
+
+
+def _items(d: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in d.items())
+
+
 def perturbation_for(robot: str, options: dict[str, float]):
     """The robot's default perturbation with ``options`` changed (an unknown key is an error)."""
     if robot == "car":
@@ -338,9 +347,9 @@ def _replan_run(problem, v, row, cfg: TrackConfig, replanner, world_run):
                         retry=[replanner.planner(row["planner"], p) for p in retries])
     res = ex.run(problem, int(row["seed"]), world_run, first_plan=first)
     settings = {"budget_s": budget, **{k: v for k, v in kw.items() if v},
-                **{f"replan.{k}": v for k, v in params.items() if trial.get(k, None) != v}}
+                **{f"replan.{k}": v for k, v in _changed(params, trial).items()}}
     if retries:
-        settings["retry"] = [{k: v for k, v in p.items() if params.get(k, None) != v} for p in retries]
+        settings["retry"] = [_changed(p, params) for p in retries]
     out = summarise(problem, v.states, res.states, res.collided,
                     {"replans": res.replans, "failed_replans": res.failed_replans,
                      "rescued_replans": res.rescued, "kept_plans": res.kept, "stop": res.stop,
@@ -477,19 +486,16 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
         from planners.online import OnlineConfig
         for row in {r["planner"]: r for r in solved}.values():  # a bad setting fails before any trial
             kw, params = replan_settings(robot, cfg, json.loads(row.get("params") or "{}"))
-            try:
-                OnlineConfig(**kw)
-                replanner.planner(row["planner"], params)
-            except (TypeError, ValueError) as exc:
-                given = ", ".join(f"{k}={v}" for k, v in cfg.replan_params.items()) or "none"
-                raise TrackError(f"replanning {row['planner']} (--replan-param: {given}): {exc}") from None
-            for p in retry_settings(robot, cfg, params):
+            name = row["planner"]
+            checks = [(f"replanning {name} (--replan-param: {_items(cfg.replan_params) or 'none'})", params)]
+            checks += [(f"retrying {name}'s replans (--replan-retry: {_items(_changed(p, params))})", p)
+                       for p in retry_settings(robot, cfg, params)]
+            for what, p in checks:  # a bad OnlineConfig setting fails on the first, named after it
                 try:
-                    replanner.planner(row["planner"], p)
+                    OnlineConfig(**kw)
+                    replanner.planner(name, p)
                 except (TypeError, ValueError) as exc:
-                    given = ", ".join(f"{k}={v}" for k, v in p.items() if params.get(k, None) != v)
-                    raise TrackError(f"retrying {row['planner']}'s replans (--replan-retry: {given}): "
-                                     f"{exc}") from None
+                    raise TrackError(f"{what}: {exc}") from None
     with ResultStore(directory, TRACK_FILE, TRACK_COLUMNS, track_key) as store:
         for r in store.rows_read:
             if r.get("video"):
