@@ -17,6 +17,53 @@ from ditree_envs.problem import PlanningProblem
 
 
 @dataclass
+class Edges:
+    """One batch of proposed edges, as :func:`draw_edges` and ``sample_edges`` return it.
+
+    Attributes:
+        actions: ``[K, T, m]``.
+        lengths: ``[K]``, the steps of each row to use, or None for all ``T``.
+        states: ``[K, T+1, n]``, exactly ``problem.propagate(starts, actions)``, when the sampler
+            simulated the edges while it sampled them (the closed-loop policy does), or None: the
+            tree then propagates them itself.
+    """
+
+    actions: np.ndarray
+    lengths: np.ndarray | None = None
+    states: np.ndarray | None = None
+
+    def as_sample(self):
+        """The :meth:`ActionSampler.sample` form: ``actions`` or ``(actions, lengths)``."""
+        return self.actions if self.lengths is None else (self.actions, self.lengths)
+
+
+def _plain_edges(sampler, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
+                 rng: np.random.Generator, **kw) -> Edges:
+    out = sampler.sample(problem, states, targets, rng=rng, **kw)
+    actions, lengths = out if isinstance(out, tuple) else (out, None)
+    return Edges(np.asarray(actions, dtype=np.float64),
+                 None if lengths is None else np.asarray(lengths, dtype=np.intp))
+
+
+def draw_edges(sampler, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
+               rng: np.random.Generator, **kw) -> Edges:
+    """``sampler``'s edges for these rows: its ``sample_edges`` where it has one (a sampler that
+    simulates while it samples hands over the trajectories, so the tree does not simulate the
+    same steps twice), else its ``sample``; ``kw`` (``context``, ``prev_actions``) goes to
+    either. Trajectories of the wrong shape are an error."""
+    fn = getattr(sampler, "sample_edges", None)
+    if fn is None:
+        return _plain_edges(sampler, problem, states, targets, rng=rng, **kw)
+    out = fn(problem, states, targets, rng=rng, **kw)
+    K, T = out.actions.shape[:2]
+    if out.states is not None and out.states.shape != (K, T + 1, problem.state_dim):
+        raise ValueError(f"{type(sampler).__name__}.sample_edges returned states of shape "
+                         f"{out.states.shape} for actions {out.actions.shape}; expected "
+                         f"{(K, T + 1, problem.state_dim)}")
+    return out
+
+
+@dataclass
 class UniformSampler:
     """Piecewise-constant uniform random actions.
 
@@ -67,8 +114,25 @@ class UniformSampler:
         return actions, rng.integers(self.min_steps, self.horizon + 1, K)
 
 
+class _RowSplit:
+    """A sampler that sends each row to one of two samplers (``_split`` chooses and calls them)."""
+
+    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
+               rng: np.random.Generator, context=None):
+        return self._split(problem, states, targets, rng, context, simulate=False).as_sample()
+
+    def sample_edges(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
+                     rng: np.random.Generator, context=None) -> Edges:
+        """As :meth:`sample`, as :class:`Edges` with the trajectories the chosen samplers
+        simulated (see :func:`split_rows`)."""
+        return self._split(problem, states, targets, rng, context, simulate=True)
+
+    def _split(self, problem, states, targets, rng, context, simulate: bool) -> Edges:
+        raise NotImplementedError
+
+
 @dataclass
-class MixtureSampler:
+class MixtureSampler(_RowSplit):
     """Each row from ``second`` with probability ``fraction``, otherwise from ``first``.
 
     Both samplers must return edges of the same length. DiTree uses it to send a small share of
@@ -84,14 +148,14 @@ class MixtureSampler:
         if not 0.0 <= self.fraction <= 1.0:
             raise ValueError(f"mixture fraction must be in [0, 1], got {self.fraction}")
 
-    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
-               rng: np.random.Generator, context=None):
+    def _split(self, problem, states, targets, rng, context, simulate: bool) -> Edges:
         if self.fraction > 0:
             use_second = rng.random(len(states)) < self.fraction
         else:  # no draw: with fraction 0 the first sampler sees exactly the draws it would alone
             use_second = np.zeros(len(states), dtype=bool)
         self._pending = use_second
-        return split_rows(self.first, self.second, use_second, problem, states, targets, rng, context)
+        return split_rows(self.first, self.second, use_second, problem, states, targets, rng, context,
+                          simulate)
 
     def feedback(self, kept: np.ndarray) -> None:
         """Pass each sampler the outcomes of its own rows of the last :meth:`sample`."""
@@ -113,32 +177,40 @@ class MixtureSampler:
 
 
 def split_rows(first, second, use_second: np.ndarray, problem: PlanningProblem, states: np.ndarray,
-               targets: np.ndarray, rng: np.random.Generator, context=None):
+               targets: np.ndarray, rng: np.random.Generator, context=None,
+               simulate: bool = False) -> Edges:
     """Rows where ``use_second`` is True from ``second``, the others from ``first`` (each sampler
-    sees only its rows and their context), put back in their own rows. Where either returns
-    ``(actions, lengths)`` the result does too (a sampler without lengths uses whole edges);
-    both must return edges of the same length."""
+    sees only its rows and their context), put back in their own rows. Where either gives
+    lengths the result has them (a sampler without lengths uses whole edges); both must return
+    edges of the same length. With ``simulate``, each sampler is asked for its trajectories
+    (:func:`draw_edges`), and where only one of them simulated its rows the other's are
+    propagated here, so that the result has the trajectories of every row or of none."""
+    draw = draw_edges if simulate else _plain_edges
     if not use_second.any():
-        return first.sample(problem, states, targets, rng=rng, context=context)
+        return draw(first, problem, states, targets, rng=rng, context=context)
     if use_second.all():
-        return second.sample(problem, states, targets, rng=rng, context=context)
-    a = first.sample(problem, states[~use_second], targets[~use_second], rng=rng,
-                     context=_subset(context, ~use_second))
-    b = second.sample(problem, states[use_second], targets[use_second], rng=rng,
-                      context=_subset(context, use_second))
-    (a, la), (b, lb) = (x if isinstance(x, tuple) else (x, None) for x in (a, b))
-    if a.shape[1:] != b.shape[1:]:
-        raise ValueError(f"mixed samplers must return edges of one shape, got {a.shape[1:]} and "
-                         f"{b.shape[1:]}")
-    out = np.empty((len(states),) + a.shape[1:])
-    out[~use_second] = a
-    out[use_second] = b
-    if la is None and lb is None:
-        return out
-    lengths = np.empty(len(states), dtype=np.intp)
-    lengths[~use_second] = a.shape[1] if la is None else la
-    lengths[use_second] = b.shape[1] if lb is None else lb
-    return out, lengths
+        return draw(second, problem, states, targets, rng=rng, context=context)
+    parts = [(~use_second, draw(first, problem, states[~use_second], targets[~use_second], rng=rng,
+                                context=_subset(context, ~use_second))),
+             (use_second, draw(second, problem, states[use_second], targets[use_second], rng=rng,
+                               context=_subset(context, use_second)))]
+    (_, a), (_, b) = parts
+    if a.actions.shape[1:] != b.actions.shape[1:]:
+        raise ValueError(f"mixed samplers must return edges of one shape, got {a.actions.shape[1:]} "
+                         f"and {b.actions.shape[1:]}")
+    out = Edges(np.empty((len(states),) + a.actions.shape[1:]))
+    if a.lengths is not None or b.lengths is not None:
+        out.lengths = np.empty(len(states), dtype=np.intp)
+    if a.states is not None or b.states is not None:
+        out.states = np.empty((len(states), out.actions.shape[1] + 1, problem.state_dim))
+    for rows, e in parts:
+        out.actions[rows] = e.actions
+        if out.lengths is not None:
+            out.lengths[rows] = e.actions.shape[1] if e.lengths is None else e.lengths
+        if out.states is not None:
+            out.states[rows] = (e.states if e.states is not None
+                                else problem.propagate(states[rows], e.actions))
+    return out
 
 
 def _subset(context, mask: np.ndarray):
@@ -150,7 +222,7 @@ def _subset(context, mask: np.ndarray):
 
 
 @dataclass
-class AdaptiveSampler:
+class AdaptiveSampler(_RowSplit):
     """A two-armed bandit per region between a learned ``policy`` sampler and ``uniform`` actions.
 
     Each row's arm is chosen by Thompson sampling on how often that arm's expansions from the
@@ -186,8 +258,7 @@ class AdaptiveSampler:
         self._pending: tuple[np.ndarray, list] | None = None
         self.arm_counts = np.zeros(2, dtype=np.int64)
 
-    def sample(self, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
-               rng: np.random.Generator, context=None):
+    def _split(self, problem, states, targets, rng, context, simulate: bool) -> Edges:
         K = len(states)
         cells = np.floor(problem.robot.position(states) / self.region_m).astype(np.int64)
         keys = [tuple(c) for c in cells]
@@ -201,7 +272,8 @@ class AdaptiveSampler:
         use_uniform = draw[:, 1] > draw[:, 0] + self.policy_bonus
         self._pending = (use_uniform, keys)
         self.arm_counts += [int((~use_uniform).sum()), int(use_uniform.sum())]
-        return split_rows(self.policy, self.uniform, use_uniform, problem, states, targets, rng, context)
+        return split_rows(self.policy, self.uniform, use_uniform, problem, states, targets, rng, context,
+                          simulate)
 
     def feedback(self, kept: np.ndarray) -> None:
         """The outcome of the rows of the last :meth:`sample`: ``kept`` True where the edge (or

@@ -8,7 +8,9 @@ One iteration of :class:`RRTBackbone` expands ``batch_size`` nodes at once:
    a metric that also weighs the heading);
 3. ask the :class:`ActionSampler` for one action sequence per selected node (uniform random
    actions, or DiTree's learned policy);
-4. propagate every edge in one batched ``problem.propagate`` call;
+4. propagate every edge in one batched ``problem.propagate`` call (unless the sampler simulated
+   them while it drew them, as the closed-loop policy does: :func:`~planners.samplers.draw_edges`
+   then hands over its trajectories, the same states, and the steps are not simulated twice);
 5. check every state of every edge with ``problem.is_valid`` and ``problem.goal_reached``: an edge
    that reaches the goal before any invalid state is cut at its first goal state and ends the
    search; an edge with an invalid state is dropped, or cut before it when
@@ -39,6 +41,7 @@ from ditree_envs.problem import PlanningProblem
 from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
 from .checks import Ranges, check_params
 from .nn import NearestNeighbors
+from .samplers import draw_edges
 
 
 # --- the tree ---------------------------------------------------------------------------------
@@ -173,6 +176,11 @@ class ActionSampler(Protocol):
 
         May instead return ``(actions[K, T, m], lengths[K])`` to give each row its own edge
         length (the first ``lengths[k]`` steps of row ``k`` are used).
+
+        A sampler that simulates its edges while drawing them may also define ``sample_edges``
+        (same arguments), returning :class:`~planners.samplers.Edges` with the trajectories,
+        ``states[K, T+1, n]`` exactly as ``problem.propagate(states, actions)`` gives them; the
+        tree then uses those instead of propagating the edges again.
 
         A sampler may also define ``feedback(kept)``, called after each batch with True where
         the row's edge entered the tree (or reached the goal), for the batch's first
@@ -374,16 +382,15 @@ class RRTBackbone:
                 nodes = self.select(self.features(targets))
             starts = tree.states[nodes]
             with timer("sampling"):
-                out = self.sampler.sample(problem, starts, targets, rng=rng,
-                                          context=SampleContext(tree, nodes, deadline))
-            actions, lengths = out if isinstance(out, tuple) else (out, None)
-            actions = np.asarray(actions, dtype=np.float64)
+                edges = draw_edges(self.sampler, problem, starts, targets, rng=rng,
+                                   context=SampleContext(tree, nodes, deadline))
+            actions = edges.actions
             T = actions.shape[1]
-            lengths = np.full(K, T, dtype=np.intp) if lengths is None else np.asarray(lengths, dtype=np.intp)
+            lengths = np.full(K, T, dtype=np.intp) if edges.lengths is None else edges.lengths
             if deadline.expired():
                 break
-            with timer("propagation"):
-                traj = problem.propagate(starts, actions)
+            with timer("propagation"):  # unless the sampler simulated the edges as it drew them
+                traj = edges.states if edges.states is not None else problem.propagate(starts, actions)
             if deadline.expired():
                 break
             with timer("collision"):

@@ -20,6 +20,7 @@ import numpy as np
 from ditree_envs.robots import find_robot, get_robot, robot_names
 
 from ..checks import SHIPPED_POLICIES, policy_names
+from ..samplers import Edges
 from .checkpoint import CheckpointError
 from .features import robot_features
 from .policy import FlowPolicy
@@ -190,6 +191,19 @@ class FlowSampler:
         previous action of each row is ``prev_actions`` when given, else the last action of each
         node's incoming edge in ``context``'s tree (zeros at the root, as in training), else zeros.
         """
+        return self._draw(problem, states, targets, rng, context, prev_actions, simulate=False).actions
+
+    def sample_edges(self, problem, states: np.ndarray, targets: np.ndarray, *,
+                     rng: np.random.Generator | None = None, context: Any = None,
+                     prev_actions: np.ndarray | None = None) -> Edges:
+        """As :meth:`sample` (the same actions for the same draws), with the trajectories: a
+        closed-loop edge is simulated chunk by chunk to re-plan from each chunk's end, so its
+        states come for the price of the last chunk (``Edges.states``, exactly
+        ``problem.propagate(states, actions)``; the robots' rollouts do not depend on how a
+        sequence is cut). An open-loop edge (one chunk) has none: the caller propagates it."""
+        return self._draw(problem, states, targets, rng, context, prev_actions, simulate=True)
+
+    def _draw(self, problem, states, targets, rng, context, prev_actions, simulate: bool) -> Edges:
         rng = rng if rng is not None else np.random.default_rng()
         states = np.asarray(states, dtype=np.float64).reshape(-1, problem.state_dim)
         K = len(states)
@@ -204,16 +218,21 @@ class FlowSampler:
             if len(prev_actions) != K:
                 raise ValueError(f"the context names {len(prev_actions)} nodes for {K} rows")
         if self.execute_steps >= self.edge_steps:
-            return self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
-                                              rng=rng)[:, :self.edge_steps]
+            return Edges(self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
+                                                    rng=rng)[:, :self.edge_steps])
         out = np.empty((K, self.edge_steps, problem.action_dim))
+        traj = np.empty((K, self.edge_steps + 1, problem.state_dim)) if simulate else None
+        if simulate:
+            traj[:, 0] = states
         s, prev = states, prev_actions
         for k in range(0, self.edge_steps, self.execute_steps):
             chunk = self.policy.predict_action(self.observations(problem, s, targets, prev), rng=rng)
             a = chunk[:, :self.execute_steps]
             out[:, k:k + self.execute_steps] = a
-            if k + self.execute_steps < self.edge_steps:
-                s = problem.propagate(s, a)[:, -1]
-                prev = a[:, -1]
-        return out
+            if simulate or k + self.execute_steps < self.edge_steps:
+                rolled = problem.propagate(s, a)
+                s, prev = rolled[:, -1], a[:, -1]
+                if simulate:
+                    traj[:, k + 1:k + 1 + self.execute_steps] = rolled[:, 1:]
+        return Edges(out, states=traj)
 

@@ -186,6 +186,54 @@ def test_backbone_with_custom_sampler(tiny, keep_prefix):
     assert res.params["keep_valid_prefix"] is keep_prefix
 
 
+class _CountingCar:
+    """The car, counting its propagate calls."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def propagate(self, states, actions):
+        self.calls += 1
+        return CAR.propagate(states, actions)
+
+    def __getattr__(self, k):
+        return getattr(CAR, k)
+
+
+class _SimulatingSampler:
+    """A sampler that simulates its edges itself and hands them over (``sample_edges``)."""
+
+    def __init__(self, wrong_shape: bool = False):
+        self.inner = UniformSampler(horizon=32, hold=8)
+        self.wrong_shape = wrong_shape
+
+    def sample(self, problem, states, targets, *, rng, context=None):
+        return self.inner.sample(problem, states, targets, rng=rng)
+
+    def sample_edges(self, problem, states, targets, *, rng, context=None):
+        from planners.samplers import Edges
+
+        actions = self.sample(problem, states, targets, rng=rng)
+        traj = CAR.propagate(states, actions)  # not through the problem: not counted
+        return Edges(actions, states=traj[:, :-1] if self.wrong_shape else traj)
+
+
+def test_the_tree_uses_the_states_a_sampler_simulated():
+    import dataclasses
+
+    problem = _problem(OPEN_5x5, (1, 1), (3, 3))
+    counted = dataclasses.replace(problem, robot=_CountingCar())
+    cfg = BackboneConfig(batch_size=4)
+    res = RRTBackbone(_SimulatingSampler(), cfg).run(counted, 5.0, 1)
+    assert res.success and res.iterations > 4
+    assert counted.robot.calls == 1   # finish_path's re-simulation only: no edge was simulated twice
+    check_result(problem, res, 5.0)
+    uniform = RRTBackbone(UniformSampler(horizon=32, hold=8), cfg).run(problem, 5.0, 1)
+    np.testing.assert_array_equal(res.actions, uniform.actions)   # the same search, the same path
+    with pytest.raises(ValueError, match="_SimulatingSampler.sample_edges returned states of shape"):
+        RRTBackbone(_SimulatingSampler(wrong_shape=True), cfg).run(problem, 5.0, 1)
+
+
 def test_uniform_sampler_shapes_and_hold(tiny):
     rng = np.random.default_rng(0)
     s = np.tile(tiny.start, (5, 1))

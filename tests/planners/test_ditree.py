@@ -105,10 +105,13 @@ def test_uniform_fraction_sends_a_share_of_the_expansions_to_uniform_actions():
         assert isinstance(mixture.second, UniformSampler) and mixture.second.horizon == 64
         rows = calls[fraction] = {"policy": 0, "uniform": 0}
         for key, sampler in (("policy", mixture.first), ("uniform", mixture.second)):
-            def counted(problem, states, *args, _inner=sampler.sample, _key=key, _rows=rows, **kw):
+            # the tree asks the policy for simulated edges (sample_edges), uniform for actions
+            method = "sample_edges" if hasattr(sampler, "sample_edges") else "sample"
+            inner = getattr(sampler, method)
+            def counted(problem, states, *args, _inner=inner, _key=key, _rows=rows, **kw):
                 _rows[_key] += len(states)
                 return _inner(problem, states, *args, **kw)
-            sampler.sample = counted
+            setattr(sampler, method, counted)
         r = planner.plan(problem, budget_s=3.0, seed=0)
         assert r.success and r.params["uniform_fraction"] == fraction
         _check_path(problem, r)

@@ -408,6 +408,26 @@ def test_sampler_closed_loop_matches_policy_calls(trained):
         FlowSampler(policy, execute_steps=7)
 
 
+def test_sample_edges_hands_over_the_simulated_states(trained):
+    """A closed-loop edge is simulated chunk by chunk anyway: ``sample_edges`` gives the same
+    actions as ``sample`` for the same draws, and states exactly equal to propagating them (the
+    tree uses these instead of simulating the edge again); an open-loop edge has none."""
+    problem = validation_problems(["ValSmall"])["ValSmall"]
+    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
+    rng = np.random.default_rng(0)
+    states = problem.sample_states(rng, 5)
+    targets = problem.sample_positions(rng, 5)
+    closed = FlowSampler(policy, goal_bias=0.5, execute_steps=8, edge_steps=24)
+    edges = closed.sample_edges(problem, states, targets, rng=np.random.default_rng(7))
+    actions = closed.sample(problem, states, targets, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(edges.actions, actions)
+    assert edges.lengths is None and edges.states.shape == (5, 25, problem.state_dim)
+    np.testing.assert_array_equal(edges.states, problem.propagate(states, actions))
+    open_loop = FlowSampler(policy, execute_steps=64).sample_edges(problem, states, targets,
+                                                                    rng=np.random.default_rng(7))
+    assert open_loop.states is None and open_loop.actions.shape == (5, 64, 2)
+
+
 def test_shipped_checkpoint_loads_and_samples():
     from planners.learning.sampler import default_checkpoint
 

@@ -130,6 +130,36 @@ def test_lengths_and_feedback_go_to_each_samplers_own_rows(problem):
     np.testing.assert_array_equal(first.fed[0], kept[:30][from_first[:30]])
 
 
+class _Simulating(_Recorder):
+    """A recorder that also simulates its rows (``sample_edges``), as the closed-loop policy does."""
+
+    def sample_edges(self, problem, states, targets, *, rng, context=None):
+        from planners.samplers import Edges
+
+        actions = self.sample(problem, states, targets, rng=rng, context=context)
+        return Edges(actions, states=problem.propagate(states, actions) + 1000.0)  # marked
+
+
+def test_a_mixture_hands_over_the_states_of_every_row_or_of_none(problem):
+    from planners.samplers import draw_edges
+
+    states = _rows(30)
+    states[:, 3] = 1.0  # moving: the propagated states differ from the inputs
+    mix = MixtureSampler(_Simulating(0.0), _Recorder(1.0), 0.5)
+    edges = draw_edges(mix, problem, states, states, rng=np.random.default_rng(2))
+    first = edges.actions[:, 0, 0] == 0.0
+    assert 0 < first.sum() < 30 and edges.states.shape == (30, HORIZON + 1, CAR.state_dim)
+    truth = problem.propagate(states, edges.actions)
+    np.testing.assert_array_equal(edges.states[first], truth[first] + 1000.0)  # the sampler's own
+    np.testing.assert_array_equal(edges.states[~first], truth[~first])          # propagated here
+    # sample() keeps its form, and the same draws give the same actions
+    np.testing.assert_array_equal(mix.sample(problem, states, states, rng=np.random.default_rng(2)),
+                                  edges.actions)
+    plain = draw_edges(MixtureSampler(_Recorder(0.0), _Recorder(1.0), 0.5), problem, states, states,
+                       rng=np.random.default_rng(2))
+    assert plain.states is None and plain.lengths is None
+
+
 # --- the adaptive proposal ------------------------------------------------------------------------
 def _two_regions(k: int) -> np.ndarray:
     """``k`` rows at x = 0.5 (region 0) and ``k`` at x = 4.5 (region 2 with 2 m regions)."""
