@@ -34,7 +34,7 @@ shortcut attempts and acceptances. Tunables left unset take the robot's DiTree d
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 import numpy as np
@@ -45,7 +45,7 @@ from .base import Deadline, PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
 from .ditree import DiTree, DiTreeConfig
 from .nn import NearestNeighbors
-from .samplers import MixtureSampler, UniformSampler
+from .samplers import MixtureSampler, UniformSampler, draw_edges
 from .sst import SSTBackbone, check_cost
 from .tree import RRTBackbone
 
@@ -82,12 +82,23 @@ class DiTreeSSTConfig(DiTreeConfig):
                                         "close to a later path state's [m]")
     shortcut_tol: float = param(0.1, "... and every state coordinate is within this many of that "
                                      "coordinate's standard deviations along the path")
+    follow_share: float | None = param(None, "share of the shortcut batches that drive the rest of "
+                                             "the path anew instead of splicing: the policy "
+                                             "follows the path's own positions, follow_lookahead_m "
+                                             "ahead, to the goal, and a rollout that gets there "
+                                             "sooner replaces the path's tail (no state need "
+                                             "match, which a robot of many joints never does); "
+                                             "None: the robot's default")
+    follow_lookahead_m: float | None = param(None, "how far along the path, from the point a "
+                                                   "follow rollout has reached, its target lies "
+                                                   "[m]; None: the robot's default")
 
     RANGES: ClassVar[Ranges] = {**DiTreeConfig.RANGES, "selection_radius": (0.0, None),
                                 "pruning_radius": (0.0, None), "shortcut_share": (0.0, 1.0),
                                 "uniform_share": (0.0, 1.0),
                                 "shortcut_batch": (1, None), "shortcut_goal_share": (0.0, 1.0),
-                                "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None)}
+                                "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None),
+                                "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None)}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -119,7 +130,8 @@ class DiTreeSSTBackbone(SSTBackbone):
         self._path_of: np.ndarray | None = None   # the actions whose states self._path holds
         self._improving_since: float | None = None
         self._shortcut_s = 0.0
-        self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0}
+        self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
+                               "follow_batches": 0, "follows_kept": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -181,6 +193,9 @@ class DiTreeSSTBackbone(SSTBackbone):
             return None
         t0 = time.perf_counter()
         try:
+            share = self.cfg.follow_share or 0.0
+            if share > 0 and (share >= 1 or rng.random() < share):  # no draw when never or always
+                return self._follow(actions, cost, rng, deadline)
             return self._shortcut(actions, cost, rng, deadline)
         finally:
             self._shortcut_s += time.perf_counter() - t0
@@ -205,11 +220,13 @@ class DiTreeSSTBackbone(SSTBackbone):
         targets = problem.robot.position(path[np.minimum(ahead, T)])
         targets[to_goal] = problem.goal
         prev = np.where((starts_i > 0)[:, None], actions[np.maximum(starts_i - 1, 0)], 0.0)
-        roll_actions = np.asarray(self.shortcut_sampler.sample(problem, path[starts_i], targets, rng=rng,
-                                                               prev_actions=prev), dtype=np.float64)
+        edges = draw_edges(self.shortcut_sampler, problem, path[starts_i], targets, rng=rng,
+                           prev_actions=prev)
         if deadline.expired():
             return None
-        roll = problem.propagate(path[starts_i], roll_actions)[:, 1:]       # [K, E, n]
+        roll_actions = edges.actions
+        roll = (edges.states if edges.states is not None
+                else problem.propagate(path[starts_i], roll_actions))[:, 1:]       # [K, E, n]
         bad = ~problem.is_valid(roll)
         goal = problem.goal_reached(roll)
         self.shortcut_stats["shortcut_batches"] += 1
@@ -243,20 +260,87 @@ class DiTreeSSTBackbone(SSTBackbone):
                 candidates.append((T - int(gain[best]), i, k, t + 1, jj))
         self.shortcut_stats["shortcut_candidates"] += len(candidates)
         for _, i, k, n_roll, j in sorted(candidates)[:3]:
-            new = np.concatenate([actions[:i], roll_actions[k, :n_roll], actions[j:]], axis=0)
-            states = problem.propagate(problem.start[None], new[None])[0]
-            hit = np.flatnonzero(problem.goal_reached(states[1:]))
-            if not len(hit):
-                continue
-            new, states = new[:hit[0] + 1], states[:hit[0] + 2]
-            if not problem.is_valid(states).all():
-                continue
-            c = self.path_cost(states, new)
-            if c < cost:
-                self.shortcut_stats["shortcuts_kept"] += 1
-                self._path, self._path_of = states, new
-                return new, c
+            better = self._accept(np.concatenate([actions[:i], roll_actions[k, :n_roll], actions[j:]]),
+                                  cost, "shortcuts_kept")
+            if better is not None:
+                return better
         return None
+
+    def _accept(self, new: np.ndarray, cost: float, counter: str):
+        """``new`` actions re-simulated from the start, cut at their first goal state: ``(actions,
+        cost)`` when that path is valid and cheaper than ``cost``, else None."""
+        problem = self.problem
+        states = problem.propagate(problem.start[None], new[None])[0]
+        hit = np.flatnonzero(problem.goal_reached(states[1:]))
+        if not len(hit):
+            return None
+        new, states = new[:hit[0] + 1], states[:hit[0] + 2]
+        if not problem.is_valid(states).all():
+            return None
+        c = self.path_cost(states, new)
+        if c >= cost:
+            return None
+        self.shortcut_stats[counter] += 1
+        self._path, self._path_of = states, new
+        return new, c
+
+    def _follow(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
+                deadline: Deadline):
+        """One batch of policy rollouts that drive the rest of the best path anew, from
+        ``shortcut_batch`` random path states to the goal, each aiming ``follow_lookahead_m``
+        along the path ahead of the point it has reached; the first that arrives in fewer steps
+        than the path replaces the path's tail (after :meth:`_accept`), or None.
+
+        A row stops at a collision, once it is more than one edge behind the path's own schedule
+        (it took more steps than the path needed to the point it reached), once it strays
+        farther than the lookahead from the path, or once it can no longer arrive sooner."""
+        problem, cfg = self.problem, self.cfg
+        path = self._path_states(actions)
+        T, K, E = len(actions), cfg.shortcut_batch, self.shortcut_sampler.edge_steps
+        L = float(cfg.follow_lookahead_m)
+        xy_path = problem.robot.position(path)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy_path, axis=0), axis=-1))])
+        start_i = rng.integers(0, T - 1, K)
+        state = path[start_i].copy()
+        prev = np.where((start_i > 0)[:, None], actions[np.maximum(start_i - 1, 0)], 0.0)
+        reached = start_i.copy()      # the path index each row has come level with
+        taken = np.zeros(K, dtype=np.intp)
+        chunks: list[list[np.ndarray]] = [[] for _ in range(K)]
+        alive = np.ones(K, dtype=bool)
+        best_steps, best_row = T, -1
+        self.shortcut_stats["follow_batches"] += 1
+        while alive.any() and not deadline.expired():
+            rows = np.flatnonzero(alive)
+            ahead = np.searchsorted(arc, arc[reached[rows]] + L)
+            targets = np.where((ahead > T)[:, None], problem.goal, xy_path[np.minimum(ahead, T)])
+            edges = draw_edges(self.shortcut_sampler, problem, state[rows], targets, rng=rng,
+                               prev_actions=prev[rows])
+            traj = edges.states if edges.states is not None else problem.propagate(state[rows], edges.actions)
+            bad = ~problem.is_valid(traj[:, 1:])
+            goal = problem.goal_reached(traj[:, 1:])
+            ends = problem.robot.position(traj[:, -1])
+            for r, k in enumerate(rows):
+                fb = int(np.argmax(bad[r])) if bad[r].any() else E
+                fg = int(np.argmax(goal[r])) if goal[r].any() else E
+                if fg < fb:
+                    steps = int(start_i[k] + taken[k] + fg + 1)
+                    if steps < best_steps:
+                        chunks[k].append(edges.actions[r, :fg + 1])
+                        best_steps, best_row = steps, int(k)
+                    alive[k] = False
+                    continue
+                taken[k] += E
+                chunks[k].append(edges.actions[r])
+                window = np.flatnonzero((arc >= arc[reached[k]]) & (arc <= arc[reached[k]] + 3 * L))
+                d = np.linalg.norm(xy_path[window] - ends[r], axis=-1)
+                reached[k] = window[int(np.argmin(d))]
+                alive[k] = (fb == E and d.min() <= L and taken[k] <= reached[k] - start_i[k] + E
+                            and start_i[k] + taken[k] < best_steps)
+            state[rows], prev[rows] = traj[:, -1], edges.actions[:, -1]
+        if best_row < 0:
+            return None
+        i = int(start_i[best_row])
+        return self._accept(np.concatenate([actions[:i]] + chunks[best_row]), cost, "follows_kept")
 
 
 class DiTreeSST(DiTree):
@@ -271,6 +355,11 @@ class DiTreeSST(DiTree):
         if cfg.selection_radius is None or cfg.pruning_radius is None:
             raise ValueError(f"no default ditree-sst radii for robot {robot!r}; set "
                              "selection_radius and pruning_radius")
+        if cfg.follow_share is None:
+            cfg = replace(cfg, follow_share=0.0)
+        if cfg.follow_share > 0 and cfg.follow_lookahead_m is None:
+            raise ValueError(f"no default follow_lookahead_m for robot {robot!r}; set it with "
+                             "follow_share > 0")
         return cfg
 
     def _make_backbone(self, sampler, cfg: DiTreeSSTConfig, flow) -> DiTreeSSTBackbone:

@@ -49,7 +49,8 @@ PLANNER_DEFAULTS = {
     "sst": {"min_steps": 2, "max_steps": 20, "selection_radius": 0.8, "pruning_radius": 0.4},
     "ditree": {"edge_steps": 32, "execute_steps": 4, "keep_valid_prefix": True, "max_failures": 0,
                "batch_size": 8, "proposal": "policy"},
-    "ditree-sst": {"selection_radius": 0.8, "pruning_radius": 0.4},
+    "ditree-sst": {"selection_radius": 0.8, "pruning_radius": 0.4, "follow_share": 0.0,
+                   "follow_lookahead_m": 4.0},
     "dp": {"execute_steps": 2, "max_steps": 1000},
 }
 

@@ -27,7 +27,8 @@ PLANNER_DEFAULTS = {
     "sst": {"min_steps": 10, "max_steps": 50, "selection_radius": 1.0, "pruning_radius": 0.1},
     "ditree": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False, "max_failures": 2,
                "batch_size": 16, "proposal": "policy"},
-    "ditree-sst": {"selection_radius": 0.5, "pruning_radius": 0.1},
+    "ditree-sst": {"selection_radius": 0.5, "pruning_radius": 0.1, "follow_share": 0.0,
+                   "follow_lookahead_m": 1.0},
     "dp": {"execute_steps": 8, "max_steps": 3000},
 }
 

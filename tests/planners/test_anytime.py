@@ -161,3 +161,62 @@ def test_shortcut_splices_out_a_detour_and_keeps_only_valid_cheaper_paths(open_m
         out = blocked._shortcut(tight, len(tight) * open_map.dt, rng, Deadline(10.0))
         if out is not None:
             assert open_map.is_valid(open_map.propagate(open_map.start[None], out[0][None])[0]).all()
+
+
+class _Drive:
+    """A stand-in for the policy's sampler that drives the given actions chunk by chunk: the
+    c-th call since :meth:`restart` proposes chunk c to every row (zeros after the end)."""
+
+    def __init__(self, actions: np.ndarray, edge_steps: int):
+        self.actions, self.edge_steps, self.calls = actions, edge_steps, 0
+        self.targets: list[np.ndarray] = []
+
+    def restart(self) -> None:
+        self.calls = 0
+
+    def sample(self, problem, states, targets, *, rng=None, prev_actions=None):
+        self.targets.append(np.asarray(targets).copy())
+        chunk = np.zeros((self.edge_steps, problem.action_dim))
+        part = self.actions[self.calls * self.edge_steps:(self.calls + 1) * self.edge_steps]
+        chunk[:len(part)] = part
+        self.calls += 1
+        return np.repeat(chunk[None], len(states), axis=0)
+
+
+def test_follow_drives_the_tail_anew_and_keeps_only_valid_cheaper_paths(open_map):
+    """The path that waits 50 steps first: a follow rollout from a waiting state that drives the
+    solution arrives sooner than the path and replaces its tail; from a moving state it does not
+    arrive and is dropped. Targets lie on the path ahead, or are the goal; the kept path
+    re-simulates, reaches the goal and is cheaper."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert solution.success
+    detour = np.concatenate([np.zeros((50, open_map.action_dim)), solution.actions])
+    cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=8,
+                          follow_share=1.0, follow_lookahead_m=1.0)
+    drive = _Drive(solution.actions, 16)
+    backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=drive)
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    cost = len(detour) * open_map.dt
+    rng = np.random.default_rng(0)
+    better = None
+    for _ in range(20):
+        drive.restart()
+        better = backbone.improve(detour, cost, rng, Deadline(10.0))
+        if better is not None:
+            break
+    assert better is not None and backbone.shortcut_stats["follows_kept"] == 1
+    assert backbone.shortcut_stats["shortcut_batches"] == 0  # follow_share 1: no splices
+    actions, new_cost = better
+    assert new_cost < cost and new_cost == pytest.approx(len(actions) * open_map.dt)
+    assert len(actions) <= len(detour) - 1
+    replay = open_map.propagate(open_map.start[None], actions[None])[0]
+    assert open_map.is_valid(replay).all() and open_map.goal_reached(replay[-1:])[0]
+    path_xy = CAR.position(open_map.propagate(open_map.start[None], detour[None])[0])
+    for t in drive.targets:  # every target: the goal, or a point of the path
+        near = np.linalg.norm(t[:, None] - path_xy[None], axis=-1).min(axis=1) < 1e-9
+        assert (near | (np.linalg.norm(t - open_map.goal, axis=-1) < 1e-9)).all()
+    with pytest.raises(ValueError, match="follow_share"):
+        make_planner("ditree-sst", follow_share=2.0)
