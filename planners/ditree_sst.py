@@ -66,15 +66,19 @@ class DiTreeSSTConfig(DiTreeConfig):
     sst_from_start: bool = param(False, "use SST's selection and pruning from the start (False: "
                                         "DiTree's nearest-node rule until the first solution, so "
                                         "the first path comes as fast as DiTree's, then SST's)")
-    uniform_share: float = param(1.0, "after the first solution, the share of expansions that "
-                                      "use SST's Monte-Carlo propagation (one uniform random "
-                                      "action held for edge_steps/8..edge_steps steps) instead "
-                                      "of the tree's sampler: uniform edges drive at any speed, "
-                                      "the policy as fast as its expert")
+    uniform_share: float | None = param(None, "after the first solution, the share of expansions "
+                                              "that use SST's Monte-Carlo propagation (one "
+                                              "uniform random action held for edge_steps/8.."
+                                              "edge_steps steps) instead of the tree's sampler: "
+                                              "uniform edges drive at any speed, the policy as "
+                                              "fast as its expert; None: the robot's default "
+                                              "(1.0 where it has none)")
     shortcut: bool = param(True, "after the first solution, splice policy rollouts between path "
                                  "states into the best path when they are valid and cheaper")
-    shortcut_share: float = param(0.25, "share of the time after the first solution spent "
-                                       "shortcutting (the rest grows the tree)")
+    shortcut_share: float | None = param(None, "share of the time after the first solution "
+                                               "spent shortcutting (the rest grows the tree); "
+                                               "None: the robot's default (0.25 where it has "
+                                               "none)")
     shortcut_batch: int = param(16, "policy rollouts per shortcut attempt (one batched call)")
     shortcut_goal_share: float = param(0.25, "share of shortcut rollouts aimed at the goal "
                                              "rather than at a later path state")
@@ -105,6 +109,15 @@ class DiTreeSSTConfig(DiTreeConfig):
         check_cost(self)
 
 
+#: The values of the per-robot shares for a robot whose registry entry has none.
+FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25}
+
+
+def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
+    """``cfg`` with :data:`FALLBACKS` for the shares still unset (None)."""
+    return replace(cfg, **{k: v for k, v in FALLBACKS.items() if getattr(cfg, k) is None})
+
+
 class DiTreeSSTBackbone(SSTBackbone):
     """SST's tree rules with a learned sampler, plus policy shortcutting of the best path.
 
@@ -116,6 +129,7 @@ class DiTreeSSTBackbone(SSTBackbone):
     """
 
     def __init__(self, sampler, cfg: DiTreeSSTConfig, shortcut_sampler=None):
+        cfg = with_fallbacks(cfg)
         edge = int(cfg.edge_steps or 64)
         self.mixture = MixtureSampler(sampler, UniformSampler(edge, edge, max(1, edge // 8)), 0.0)
         super().__init__(cfg, sampler=self.mixture, implementation="ditree SST + flow policy")
@@ -355,8 +369,7 @@ class DiTreeSST(DiTree):
         if cfg.selection_radius is None or cfg.pruning_radius is None:
             raise ValueError(f"no default ditree-sst radii for robot {robot!r}; set "
                              "selection_radius and pruning_radius")
-        if cfg.follow_share is None:
-            cfg = replace(cfg, follow_share=0.0)
+        cfg = with_fallbacks(cfg)
         if cfg.follow_share > 0 and cfg.follow_lookahead_m is None:
             raise ValueError(f"no default follow_lookahead_m for robot {robot!r}; set it with "
                              "follow_share > 0")

@@ -26,8 +26,8 @@ PLANNER_DEFAULTS = {
     "sst": {"min_steps": 8, "max_steps": 64, "selection_radius": 0.2, "pruning_radius": 0.1},
     "ditree": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False, "max_failures": 2,
                "batch_size": 16, "proposal": "adaptive"},
-    "ditree-sst": {"selection_radius": 1.0, "pruning_radius": 0.1, "follow_share": 0.0,
-                   "follow_lookahead_m": 1.0},
+    "ditree-sst": {"selection_radius": 1.0, "pruning_radius": 0.1, "uniform_share": 1.0,
+                   "shortcut_share": 0.25, "follow_share": 0.0, "follow_lookahead_m": 1.0},
     "dp": {"execute_steps": 8, "max_steps": 4000},
 }
 
