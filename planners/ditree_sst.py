@@ -24,6 +24,12 @@ time-optimal; ``"length_m"`` minimises planar length). Three mechanisms improve 
   the path's actions). The spliced path is re-simulated from the start and kept only when it is
   valid, reaches the goal and is cheaper, so the returned path stays exactly what the dynamics
   give.
+* **Following with the policy** (``follow_share`` of the shortcut batches; the ant's default):
+  a splice needs a rollout level with a path state in every coordinate, which a robot of many
+  joints never is. A follow batch instead rolls the policy out from random path states to the
+  goal, edge after edge, each aimed ``follow_lookahead_m`` along the path ahead of the point it
+  has reached; a rollout that arrives sooner replaces the tail (:meth:`DiTreeSSTBackbone._follow`), after
+  the same re-simulation from the start.
 * ``anytime=False`` stops at the first solution (then ditree-sst is DiTree on SST's tree rules).
 
 Every improvement is recorded in ``PlanResult.cost_history`` (``[t, cost]``); ``extra`` counts the
@@ -302,8 +308,8 @@ class DiTreeSSTBackbone(SSTBackbone):
                 deadline: Deadline):
         """One batch of policy rollouts that drive the rest of the best path anew, from
         ``shortcut_batch`` random path states to the goal, each aiming ``follow_lookahead_m``
-        along the path ahead of the point it has reached; the first that arrives in fewer steps
-        than the path replaces the path's tail (after :meth:`_accept`), or None.
+        along the path ahead of the point it has reached; the one that arrives in the fewest
+        steps, fewer than the path's, replaces the path's tail (after :meth:`_accept`), or None.
 
         A row stops at a collision, once it is more than one edge behind the path's own schedule
         (it took more steps than the path needed to the point it reached), once it strays
