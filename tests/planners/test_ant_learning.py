@@ -222,7 +222,7 @@ def test_shipped_ant_checkpoint_plans_on_an_open_map():
 def test_ditree_sst_improves_the_ants_first_path_and_paths_validate():
     """The anytime planner on the ant (MuJoCo propagation, kept prefixes, no top speed for the
     cost-to-go bound): a validated path, a cost history whose last entry is the returned path's
-    duration or worse, and shortcut attempts."""
+    duration or worse, and follow attempts (the ant's kind of shortcut)."""
     from benchmarks.validate import validate_solution
     from planners.base import make_planner
     from planners.learning.sampler import default_checkpoint
@@ -241,7 +241,8 @@ def test_ditree_sst_improves_the_ants_first_path_and_paths_validate():
     # shortcuts get a share of the time after the first path; on a loaded machine (a CI run beside
     # benchmarks) the first path can take most of the budget, and then there is none to share
     if res.cost_history[0][0] < budget - 2.0:  # [elapsed, cost] of the first path
-        assert res.extra["shortcut_batches"] > 0
+        assert res.extra["follow_batches"] > 0  # the ant follows (its splices never match a state)
+        assert res.extra["shortcut_batches"] == 0
 
 
 def test_shipping_halves_a_large_checkpoint(ant_trained, tmp_path):
