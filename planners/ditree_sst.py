@@ -213,7 +213,7 @@ class DiTreeSSTBackbone(SSTBackbone):
             return None
         t0 = time.perf_counter()
         try:
-            share = self.cfg.follow_share or 0.0
+            share = self.cfg.follow_share   # never None here: with_fallbacks
             if share > 0 and (share >= 1 or rng.random() < share):  # no draw when never or always
                 return self._follow(actions, cost, rng, deadline)
             return self._shortcut(actions, cost, rng, deadline)
@@ -245,8 +245,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         if deadline.expired():
             return None
         roll_actions = edges.actions
-        roll = (edges.states if edges.states is not None
-                else problem.propagate(path[starts_i], roll_actions))[:, 1:]       # [K, E, n]
+        roll = edges.trajectories(problem, path[starts_i])[:, 1:]       # [K, E, n]
         bad = ~problem.is_valid(roll)
         goal = problem.goal_reached(roll)
         self.shortcut_stats["shortcut_batches"] += 1
@@ -335,7 +334,7 @@ class DiTreeSSTBackbone(SSTBackbone):
             targets = np.where((ahead > T)[:, None], problem.goal, xy_path[np.minimum(ahead, T)])
             edges = draw_edges(self.shortcut_sampler, problem, state[rows], targets, rng=rng,
                                prev_actions=prev[rows])
-            traj = edges.states if edges.states is not None else problem.propagate(state[rows], edges.actions)
+            traj = edges.trajectories(problem, state[rows])
             bad = ~problem.is_valid(traj[:, 1:])
             goal = problem.goal_reached(traj[:, 1:])
             ends = problem.robot.position(traj[:, -1])
@@ -351,7 +350,9 @@ class DiTreeSSTBackbone(SSTBackbone):
                     continue
                 taken[k] += E
                 chunks[k].append(edges.actions[r])
-                window = np.flatnonzero((arc >= arc[reached[k]]) & (arc <= arc[reached[k]] + 3 * L))
+                here = arc[reached[k]]   # the path points from here to 3 lookaheads on (arc is sorted)
+                window = np.arange(np.searchsorted(arc, here, "left"),
+                                   np.searchsorted(arc, here + 3 * L, "right"))
                 d = np.linalg.norm(xy_path[window] - ends[r], axis=-1)
                 reached[k] = window[int(np.argmin(d))]
                 alive[k] = (fb == E and d.min() <= L and taken[k] <= reached[k] - start_i[k] + E

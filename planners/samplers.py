@@ -36,6 +36,11 @@ class Edges:
         """The :meth:`ActionSampler.sample` form: ``actions`` or ``(actions, lengths)``."""
         return self.actions if self.lengths is None else (self.actions, self.lengths)
 
+    def trajectories(self, problem: PlanningProblem, starts: np.ndarray) -> np.ndarray:
+        """``[K, T+1, n]``: the sampler's :attr:`states`, or the edges propagated from ``starts``
+        where it simulated none."""
+        return self.states if self.states is not None else problem.propagate(starts, self.actions)
+
 
 def _plain_edges(sampler, problem: PlanningProblem, states: np.ndarray, targets: np.ndarray, *,
                  rng: np.random.Generator, **kw) -> Edges:
@@ -208,8 +213,7 @@ def split_rows(first, second, use_second: np.ndarray, problem: PlanningProblem, 
         if out.lengths is not None:
             out.lengths[rows] = e.actions.shape[1] if e.lengths is None else e.lengths
         if out.states is not None:
-            out.states[rows] = (e.states if e.states is not None
-                                else problem.propagate(states[rows], e.actions))
+            out.states[rows] = e.trajectories(problem, states[rows])
     return out
 
 

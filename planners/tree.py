@@ -390,7 +390,7 @@ class RRTBackbone:
             if deadline.expired():
                 break
             with timer("propagation"):  # unless the sampler simulated the edges as it drew them
-                traj = edges.states if edges.states is not None else problem.propagate(starts, actions)
+                traj = edges.trajectories(problem, starts)
             if deadline.expired():
                 break
             with timer("collision"):
