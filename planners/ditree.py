@@ -81,6 +81,14 @@ class DiTreeConfig(BackboneConfig):
                               "'adaptive' (per region, a bandit between the policy and uniform "
                               "actions on how often each one's edges are kept); empty: the robot's "
                               "default (car adaptive, ant policy)")
+    guide_pool: int | None = param(None, "goal-biased expansions grow from one of the this-many "
+                                         "nodes with the shortest grid path to the goal "
+                                         "(planners/guide.py); 0 = the node nearest the goal (the "
+                                         "paper's); None: the robot's default")
+    guide_lookahead_m: float | None = param(None, "the policy's goal rows aim at the point this far "
+                                                  "along the grid's shortest path to the goal [m]; "
+                                                  "0 = at the goal (the paper's); None: the robot's "
+                                                  "default")
     adaptive_region_m: float = param(2.0, "side of an adaptive proposal's regions [m]")
     adaptive_bonus: float = param(0.15, "how much more often uniform edges must be kept in a region "
                                         "before the adaptive proposal prefers them to the policy")
@@ -138,6 +146,7 @@ class DiTree:
                 c = replace(c, proposal="policy")  # a robot without defaults
             if not c.batch_size:
                 c = replace(c, batch_size=8)
+            c = replace(c, guide_pool=c.guide_pool or 0, guide_lookahead_m=c.guide_lookahead_m or 0.0)
             flow = sampler = FlowSampler(checkpoint=c.checkpoint or None, robot=robot,
                                          goal_bias=c.diffusion_goal_bias, execute_steps=c.execute_steps,
                                          edge_steps=c.edge_steps, euler_steps=c.euler_steps)

@@ -97,6 +97,12 @@ class NearestNeighbors:
     def alive(self, i: int) -> bool:
         return bool(self._alive[i])
 
+    def alive_mask(self) -> np.ndarray:
+        """Whether each id ever added is still in the index, ``[len(ids)]`` (a read-only view)."""
+        view = self._alive[:self._n]
+        view.flags.writeable = False
+        return view
+
     def _rebuild(self) -> None:
         ids = np.flatnonzero(self._alive[:self._n])
         self._tree_ids = ids

@@ -40,6 +40,7 @@ from ditree_envs.problem import PlanningProblem
 
 from .base import Deadline, PhaseTimer, PlanResult, param, params_dict
 from .checks import Ranges, check_params
+from .guide import GeodesicGuide, footprint_radius
 from .nn import NearestNeighbors
 from .samplers import draw_edges
 
@@ -156,11 +157,14 @@ class SampleContext:
         tree: the search tree (e.g. a node's incoming edge, for a policy's state history).
         nodes: the ids of the nodes being expanded, one per row.
         deadline: the planning budget, for samplers that take long.
+        guide: the search's :class:`~planners.guide.GeodesicGuide` when it has one (a policy
+            then aims its goal rows at the guide's subgoals instead of at the goal).
     """
 
     tree: Tree
     nodes: np.ndarray
     deadline: Deadline
+    guide: Any = None
 
 
 @runtime_checkable
@@ -226,12 +230,21 @@ class BackboneConfig:
     headroom: float = param(0.0, "share of each actuator state's range (the car's throttle and "
                                  "steering angle) planned states leave unused at either end, for "
                                  "a tracker to correct with (0 = the full range)")
+    guide_pool: int = param(0, "goal-biased expansions grow from one of the this-many live nodes "
+                               "with the shortest grid path to the goal around the walls "
+                               "(planners/guide.py), drawn uniformly, instead of from the node "
+                               "nearest the goal in the metric; 0 = the metric's nearest (the paper's)")
+    guide_lookahead_m: float = param(0.0, "a policy's edges aimed at the goal aim instead at the point "
+                                          "this far along the grid's shortest path to the goal, from "
+                                          "each chunk's start [m]; 0 = at the goal (the paper's). "
+                                          "Uniform actions ignore it")
 
     #: Allowed ranges of the numeric tunables (inclusive); subclasses extend it.
     RANGES: ClassVar[Ranges] = {"goal_bias": (0.0, 1.0), "batch_size": (1, None),
                                 "min_prefix_steps": (1, None), "heading_weight": (0.0, None),
                                 "max_failures": (0, None), "margin": (0.0, None),
-                                "headroom": (0.0, 0.95)}
+                                "headroom": (0.0, 0.95), "guide_pool": (0, None),
+                                "guide_lookahead_m": (0.0, None)}
 
     def __post_init__(self) -> None:
         check_params(self, self.RANGES)
@@ -292,6 +305,28 @@ class RRTBackbone:
         self.retired = 0
         self.nn = NearestNeighbors(self.features(tree.states[:1]).shape[1])
         self.nn.add(self.features(tree.states[:1]))
+        self.guide = None
+        self.cost_to_go = np.zeros(0)  # per node, filled in as guided selection needs it
+        if self.cfg.guide_pool > 0 or self.cfg.guide_lookahead_m > 0:
+            self.guide = GeodesicGuide(problem.maze, problem.goal, footprint_radius(problem.robot),
+                                       lookahead_m=self.cfg.guide_lookahead_m)
+
+    def guided_nodes(self, rng: np.random.Generator, k: int) -> np.ndarray | None:
+        """``k`` node ids drawn uniformly from the ``guide_pool`` selectable nodes with the
+        shortest grid path to the goal, for the goal-biased expansions (None while no selectable
+        node has a known path: the metric's rule then decides)."""
+        n = self.tree.count
+        known = len(self.cost_to_go)
+        if known < n:  # the nodes added since the last call
+            new = self.guide.cost_to_go(self.problem.robot.position(self.tree.states[known:n]))
+            self.cost_to_go = np.concatenate([self.cost_to_go, new])
+        h = np.where(self.nn.alive_mask()[:n] & self.tree.alive[:n], self.cost_to_go, np.inf)
+        pool = min(self.cfg.guide_pool, n)
+        best = np.argpartition(h, pool - 1)[:pool] if pool < n else np.arange(n)
+        best = best[np.isfinite(h[best])]
+        if len(best) == 0:
+            return None
+        return best[rng.integers(len(best), size=k)]
 
     def features(self, states: np.ndarray) -> np.ndarray:
         return metric_features(self.problem, states, self.cfg.heading_weight)
@@ -349,14 +384,15 @@ class RRTBackbone:
             self.retired += 1
 
     # --- the search -----------------------------------------------------------------------
-    def sample_targets(self, rng: np.random.Generator, k: int) -> np.ndarray:
+    def sample_targets(self, rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``k`` expansion targets and the mask of those that are the goal (``goal_bias``)."""
         problem = self.problem
         targets = problem.sample_states(rng, k)
         to_goal = rng.random(k) < self.cfg.goal_bias
         if to_goal.any():
             goal_xy = np.tile(problem.goal, (int(to_goal.sum()), 1))
             targets[to_goal] = problem.robot.sample_states(rng, goal_xy)
-        return targets
+        return targets, to_goal
 
     def run(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         deadline = Deadline(budget_s)
@@ -377,13 +413,17 @@ class RRTBackbone:
         history: list[list[float]] = []  # [elapsed, cost] at each improvement
         while not deadline.expired():
             with timer("sampling"):
-                targets = self.sample_targets(rng, K)
+                targets, to_goal = self.sample_targets(rng, K)
             with timer("nearest_neighbour"):
                 nodes = self.select(self.features(targets))
+                guided = self.guided_nodes(rng, int(to_goal.sum())) \
+                    if self.cfg.guide_pool > 0 and to_goal.any() else None
+                if guided is not None:
+                    nodes[to_goal] = guided
             starts = tree.states[nodes]
             with timer("sampling"):
                 edges = draw_edges(self.sampler, problem, starts, targets, rng=rng,
-                                   context=SampleContext(tree, nodes, deadline))
+                                   context=SampleContext(tree, nodes, deadline, self.guide))
             actions = edges.actions
             T = actions.shape[1]
             lengths = np.full(K, T, dtype=np.intp) if edges.lengths is None else edges.lengths

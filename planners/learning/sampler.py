@@ -213,11 +213,18 @@ class FlowSampler:
         targets = np.array(np.broadcast_to(targets, (K, 2)))
         if self.goal_bias > 0:
             targets[rng.random(K) < self.goal_bias] = problem.goal
+        guide = getattr(context, "guide", None)
+        if guide is not None and guide.lookahead_m > 0:
+            aim = np.flatnonzero((targets == problem.goal).all(axis=1))  # at each chunk, a subgoal
+        else:
+            aim = np.zeros(0, dtype=np.intp)
         if prev_actions is None and context is not None:
             prev_actions = context.tree.incoming_actions(context.nodes)
             if len(prev_actions) != K:
                 raise ValueError(f"the context names {len(prev_actions)} nodes for {K} rows")
         if self.execute_steps >= self.edge_steps:
+            if len(aim):
+                targets[aim] = guide.subgoal(problem.robot.position(states[aim]))
             return Edges(self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
                                                     rng=rng)[:, :self.edge_steps])
         out = np.empty((K, self.edge_steps, problem.action_dim))
@@ -226,6 +233,8 @@ class FlowSampler:
             traj[:, 0] = states
         s, prev = states, prev_actions
         for k in range(0, self.edge_steps, self.execute_steps):
+            if len(aim):
+                targets[aim] = guide.subgoal(problem.robot.position(s[aim]))
             chunk = self.policy.predict_action(self.observations(problem, s, targets, prev), rng=rng)
             a = chunk[:, :self.execute_steps]
             out[:, k:k + self.execute_steps] = a

@@ -1,0 +1,140 @@
+"""The map heuristic (planners/guide.py): grid distances around walls, subgoals along them, and
+the tree's guided selection and the policy's guided targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ditree_envs.car.robot import CAR
+from ditree_envs.collision import DiscChecker
+from ditree_envs.maze import Maze
+from ditree_envs.problem import PlanningProblem
+from planners import make_planner
+from planners.base import Deadline
+from planners.guide import GeodesicGuide, footprint_radius
+from planners.tree import SampleContext, Tree
+
+# a U: from the top-left cell the goal (bottom-left) is 2 cells away as the crow flies, 10 around
+U = [
+    [1, 1, 1, 1, 1, 1, 1],
+    [1, 0, 0, 0, 0, 0, 1],
+    [1, 1, 1, 1, 1, 0, 1],
+    [1, 0, 0, 0, 0, 0, 1],
+    [1, 1, 1, 1, 1, 1, 1],
+]
+CLOSED = [[1, 1, 1, 1, 1], [1, 0, 1, 0, 1], [1, 1, 1, 1, 1]]  # two cells, no way between
+
+
+def _guide(grid, goal_cell, cell=1.0, radius=0.1, lookahead=0.0):
+    maze = Maze.load(grid, cell_size=cell, name="u")
+    return maze, GeodesicGuide(maze, maze.cell_to_world(goal_cell), radius, lookahead_m=lookahead)
+
+
+def test_the_distance_goes_around_the_wall_and_is_infinite_where_no_way_leads():
+    maze, g = _guide(U, (3, 1))
+    start = maze.cell_to_world((1, 1))
+    h = float(g.cost_to_go(start))
+    assert np.linalg.norm(start - g.goal) == pytest.approx(2.0)
+    assert 8.0 <= h <= 10.0, h  # at least round the wall's end; at most the centre line (10 cells)
+    assert g.cost_to_go(g.goal) == pytest.approx(0.0, abs=0.4)  # within a grid step (0.35 m)
+    # the cost shrinks along the corridor, cell by cell
+    path = [(1, 1), (1, 3), (1, 5), (3, 5), (3, 3), (3, 1)]
+    hs = g.cost_to_go(maze.cell_to_world(path))
+    assert (np.diff(hs) < 0).all(), hs
+    m, closed = _guide(CLOSED, (1, 1))
+    assert np.isfinite(closed.cost_to_go(m.cell_to_world((1, 1))))
+    assert np.isinf(closed.cost_to_go(m.cell_to_world((1, 3))))
+    np.testing.assert_array_equal(closed.subgoal(m.cell_to_world([(1, 3)])), closed.goal[None])
+
+
+def test_subgoals_lie_the_lookahead_along_the_path_in_free_space():
+    maze, g = _guide(U, (3, 1), lookahead=3.0)
+    starts = maze.cell_to_world([(1, 1), (1, 2), (1, 5), (3, 4)])
+    sub = g.subgoal(starts)
+    h, hs = g.cost_to_go(starts), g.cost_to_go(sub)
+    far = h > 3.0 + 0.5
+    assert far[:3].all()
+    # 3 m nearer the goal, give or take a grid step (0.35 m) and the start's offset from the grid
+    assert ((h[far] - hs[far] > 2.8) & (h[far] - hs[far] < 3.8)).all(), h - hs
+    assert not DiscChecker(maze, 0.1).collides(sub[:, 0], sub[:, 1]).any()
+    # from the top-left the subgoal lies along the top corridor (the way round), not south
+    assert sub[0, 1] == pytest.approx(starts[0, 1], abs=0.4) and sub[0, 0] > starts[0, 0] + 2.0
+    np.testing.assert_array_equal(sub[~far], np.broadcast_to(g.goal, sub[~far].shape))  # near: the goal
+    _, none = _guide(U, (3, 1), lookahead=0.0)
+    np.testing.assert_array_equal(none.subgoal(starts), np.broadcast_to(none.goal, starts.shape))
+
+
+def test_the_footprint_closes_passages_it_does_not_fit():
+    maze = Maze.load(U, cell_size=1.0, name="u")
+    wide = GeodesicGuide(maze, maze.cell_to_world((3, 1)), 0.1)
+    assert footprint_radius(CAR) == pytest.approx(0.10)
+    assert wide.free.mean() > GeodesicGuide(maze, maze.cell_to_world((3, 1)), 0.45).free.mean()
+    with pytest.raises(ValueError, match="lookahead_m"):
+        GeodesicGuide(maze, maze.cell_to_world((3, 1)), lookahead_m=-1.0)
+    with pytest.raises(ValueError, match="goal must be finite"):
+        GeodesicGuide(maze, [np.nan, 0.0])
+
+
+def _u_problem() -> PlanningProblem:
+    maze = Maze.load(U, name="u")
+    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((1, 1)), 0.0),
+                           maze.cell_to_world((3, 1)), CAR.goal_tolerance, name="u")
+
+
+def test_guided_selection_draws_from_the_nodes_nearest_the_goal_around_the_walls():
+    problem = _u_problem()
+    planner = make_planner("rrt-uniform", guide_pool=2)
+    backbone = planner.backbone
+    tree = Tree(problem.start, problem.action_dim)
+    backbone.reset(problem, tree)
+    cells = [(1, 2), (1, 5), (3, 5), (3, 3), (1, 3)]  # (3, 3) is the nearest round the wall
+    for c in cells:
+        s = CAR.start_state(problem.maze.cell_to_world(c), 0.0)
+        i = tree.add(s, 0, np.zeros((1, 2)), None, 1.0)
+        backbone.nn.add(backbone.features(s[None]))
+        assert i == backbone.nn._n - 1
+    picks = backbone.guided_nodes(np.random.default_rng(0), 200)
+    assert set(picks.tolist()) == {3, 4}  # nodes at (3, 5) and (3, 3), not (1, 2) above the goal
+    backbone.nn.remove(4)
+    assert 4 not in backbone.guided_nodes(np.random.default_rng(1), 200)
+
+
+def test_guided_trees_plan_valid_paths_on_the_u():
+    problem = _u_problem()
+    planner = make_planner("rrt-uniform", guide_pool=8, goal_bias=0.3)
+    solved = 0
+    for seed in range(10):
+        r = planner.plan(problem, budget_s=5.0, seed=seed)
+        if r.success:
+            solved += 1
+            replay = problem.propagate(problem.start[None], r.actions[None])[0]
+            assert problem.is_valid(replay).all() and problem.goal_reached(replay[-1:])[0]
+            assert r.params["guide_pool"] == 8
+    assert solved >= 9, f"solved {solved}/10"
+
+
+def test_the_policy_aims_its_goal_rows_at_the_subgoals():
+    pytest.importorskip("onnxruntime")
+    from planners.learning.sampler import FlowSampler
+
+    problem = _u_problem()
+    sampler = FlowSampler(robot="car", goal_bias=1.0, execute_steps=16, edge_steps=16)
+    seen = []
+    real = sampler.observations
+
+    def spy(problem, states, targets, prev_actions=None):
+        seen.append(np.array(targets))
+        return real(problem, states, targets, prev_actions)
+
+    sampler.observations = spy
+    tree = Tree(problem.start, problem.action_dim)
+    guide = GeodesicGuide(problem.maze, problem.goal, 0.1, lookahead_m=3.0)
+    states = np.tile(problem.start, (3, 1))
+    ctx = SampleContext(tree, np.zeros(3, dtype=np.intp), Deadline(60.0), guide)
+    sampler.sample(problem, states, states, rng=np.random.default_rng(0), context=ctx)
+    np.testing.assert_allclose(seen[-1], guide.subgoal(problem.robot.position(states)))
+    assert not np.allclose(seen[-1], problem.goal)
+    sampler.sample(problem, states, states, rng=np.random.default_rng(0),
+                   context=SampleContext(tree, np.zeros(3, dtype=np.intp), Deadline(60.0)))
+    np.testing.assert_allclose(seen[-1], np.broadcast_to(problem.goal, (3, 2)))  # no guide: the goal
