@@ -306,22 +306,24 @@ class RRTBackbone:
         self.nn = NearestNeighbors(self.features(tree.states[:1]).shape[1])
         self.nn.add(self.features(tree.states[:1]))
         self.guide = None
-        self.cost_to_go = np.zeros(0)  # per node, filled in as guided selection needs it
-        if self.cfg.guide_pool > 0 or self.cfg.guide_lookahead_m > 0:
+        self.grid_cost = np.zeros(0)  # per node, the guide's distance, filled in as selection needs it
+        self.guide_pool = self.cfg.guide_pool or 0  # None (a planner's "robot default") = off
+        lookahead = self.cfg.guide_lookahead_m or 0.0
+        if self.guide_pool > 0 or lookahead > 0:
             self.guide = GeodesicGuide(problem.maze, problem.goal, footprint_radius(problem.robot),
-                                       lookahead_m=self.cfg.guide_lookahead_m)
+                                       lookahead_m=lookahead)
 
     def guided_nodes(self, rng: np.random.Generator, k: int) -> np.ndarray | None:
         """``k`` node ids drawn uniformly from the ``guide_pool`` selectable nodes with the
         shortest grid path to the goal, for the goal-biased expansions (None while no selectable
         node has a known path: the metric's rule then decides)."""
         n = self.tree.count
-        known = len(self.cost_to_go)
+        known = len(self.grid_cost)
         if known < n:  # the nodes added since the last call
             new = self.guide.cost_to_go(self.problem.robot.position(self.tree.states[known:n]))
-            self.cost_to_go = np.concatenate([self.cost_to_go, new])
-        h = np.where(self.nn.alive_mask()[:n] & self.tree.alive[:n], self.cost_to_go, np.inf)
-        pool = min(self.cfg.guide_pool, n)
+            self.grid_cost = np.concatenate([self.grid_cost, new])
+        h = np.where(self.nn.alive_mask()[:n] & self.tree.alive[:n], self.grid_cost, np.inf)
+        pool = min(self.guide_pool, n)
         best = np.argpartition(h, pool - 1)[:pool] if pool < n else np.arange(n)
         best = best[np.isfinite(h[best])]
         if len(best) == 0:
@@ -417,7 +419,7 @@ class RRTBackbone:
             with timer("nearest_neighbour"):
                 nodes = self.select(self.features(targets))
                 guided = self.guided_nodes(rng, int(to_goal.sum())) \
-                    if self.cfg.guide_pool > 0 and to_goal.any() else None
+                    if self.guide_pool > 0 and to_goal.any() else None
                 if guided is not None:
                     nodes[to_goal] = guided
             starts = tree.states[nodes]

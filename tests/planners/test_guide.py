@@ -138,3 +138,13 @@ def test_the_policy_aims_its_goal_rows_at_the_subgoals():
     sampler.sample(problem, states, states, rng=np.random.default_rng(0),
                    context=SampleContext(tree, np.zeros(3, dtype=np.intp), Deadline(60.0)))
     np.testing.assert_allclose(seen[-1], np.broadcast_to(problem.goal, (3, 2)))  # no guide: the goal
+
+
+def test_sst_backbones_take_the_guide_too():
+    pytest.importorskip("onnxruntime")
+    problem = _u_problem()
+    for params in ({}, {"guide_pool": 8, "guide_lookahead_m": 2.0}):
+        r = make_planner("ditree-sst", **params).plan(problem, budget_s=2.0, seed=0)
+        assert r.success, params
+        replay = problem.propagate(problem.start[None], r.actions[None])[0]
+        assert problem.is_valid(replay).all() and problem.goal_reached(replay[-1:])[0]
