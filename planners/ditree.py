@@ -13,8 +13,11 @@ take the robot's default (its ``planner_defaults["ditree"]`` in the robot regist
 policy call on 64-step edges, drops colliding edges, retires a node after 2 of them and uses the
 adaptive proposal; the ant expands 8, executes 4 of its 16-action chunks on 32-step edges, keeps
 the valid prefix of a colliding edge (chosen on the ant's validation scenarios by how fast the
-tree grows: docs/planners.md), never retires a node and asks the policy for every row. The
-results record the resolved values.
+tree grows: docs/planners.md), never retires a node, asks the policy for every row, and follows
+the map heuristic (``guide_pool`` 16, ``guide_lookahead_m`` 8: its goal-biased expansions grow
+from the nodes nearest the goal along the maze, and the policy aims at a point 8 m along the
+maze's shortest path instead of at the goal; :mod:`planners.guide`, docs/speed.md section 7).
+The results record the resolved values.
 
 Loading the policy (once per planner object: about 0.1 s from the checkpoint's exported graph,
 with no torch import; a few seconds when it must fall back to torch) happens in :meth:`prepare`
