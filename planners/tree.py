@@ -5,7 +5,8 @@ One iteration of :class:`RRTBackbone` expands ``batch_size`` nodes at once:
 1. draw ``batch_size`` target states: the goal (with probability ``goal_bias``) or a state with a
    position uniform over the map rectangle;
 2. select the node to expand for each target (RRT: the nearest node in the planar metric, or in
-   a metric that also weighs the heading);
+   a metric that also weighs the heading; with ``guide_pool`` a goal target's node is drawn from
+   the nodes nearest the goal along the maze instead, :mod:`planners.guide`);
 3. ask the :class:`ActionSampler` for one action sequence per selected node (uniform random
    actions, or DiTree's learned policy);
 4. propagate every edge in one batched ``problem.propagate`` call (unless the sampler simulated
