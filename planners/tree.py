@@ -323,7 +323,8 @@ class RRTBackbone:
         if known < n:  # the nodes added since the last call
             new = self.guide.cost_to_go(self.problem.robot.position(self.tree.states[known:n]))
             self.grid_cost = np.concatenate([self.grid_cost, new])
-        h = np.where(self.nn.alive_mask()[:n] & self.tree.alive[:n], self.grid_cost, np.inf)
+        # selectable = still in the index (a node deleted from the tree, SST's, left it first)
+        h = np.where(self.nn.alive_mask()[:n], self.grid_cost, np.inf)
         pool = min(self.guide_pool, n)
         best = np.argpartition(h, pool - 1)[:pool] if pool < n else np.arange(n)
         best = best[np.isfinite(h[best])]
