@@ -27,9 +27,10 @@ monotonic marks the trial process sends back:
 * ``spawn``: interpreter start, the ``spawn`` bootstrap, the re-import of the parent's main module
   (this module imports :mod:`benchmarks.cli` so that it is the same as a ``ditree-bench`` child's)
   and the unpickling of the trial spec (which imports ``benchmarks.trials`` and ``ditree_envs``);
-* ``imports``: plugins and ``planners.base``; ``env``: the robot's env module (numba, gymnasium);
-* ``problem``: env, reset, planning problem (the first numba dispatch: typing set-up, the cache
-  loads, numba's BLAS probe, which imports ``scipy.linalg``);
+* ``imports``: plugins and ``planners.base``; ``env``: the robot's env module (gymnasium, the
+  kernels);
+* ``problem``: env, reset, planning problem (with the numba kernels: numba's first dispatch, its
+  typing set-up, the cache loads and its BLAS probe, which imports ``scipy.linalg``);
 * ``planner``: the planner's module and constructor; ``prepare``: the policy load;
 * ``to plan``: the rest up to the plan's start; the phases add up to ``cold_setup`` (``cold_setup_s``);
 * ``setup_cpu``: the trial process's CPU time up to then (interpreter start included): on a shared
@@ -37,9 +38,9 @@ monotonic marks the trial process sends back:
 * ``tts``: the planner's own time to solution; ``cold``: ``cold_setup`` + ``tts``.
 
 With them, in the same stretch of time: ``python -c pass`` (interpreter start and ``site``), and the
-third-party floor: a fresh process that only imports numpy, numba, gymnasium, scipy.spatial and
-onnxruntime and makes numba's first (cached) dispatch, the part of a car trial's set-up that no
-change to this project's code removes.
+third-party floor: a fresh process that only imports numpy, gymnasium and onnxruntime, the part of
+a car trial's set-up that no change to this project's code removes (with the C kernels; before them
+the floor had numba, its first dispatch and scipy too: docs/speed.md, section 6).
 
 Then, per planner, the import time by top-level package (``-X importtime`` self times, summed) of
 one process that does the trial child's steps up to the plan, and whether the heavy optional
@@ -111,25 +112,16 @@ prepare_planner(make_planner(planner), problem)
 """
 
 
-#: The third-party floor of a car DiTree trial: its packages' imports and numba's first dispatch (a
-#: cached function in a scratch folder: the typing set-up and numba's BLAS probe, which imports
-#: scipy.linalg), with none of this project's code.
+#: The third-party floor of a car DiTree trial: the imports of the packages it runs on, with none
+#: of this project's code (its kernels are the C extension, ditree_envs.kernels; where they fall
+#: back to numba, numba's import and first dispatch come on top, which the breakdown's ``problem``
+#: column shows).
 _FLOOR_CHILD = r"""
 import time
 t0 = time.perf_counter()
-import numpy as np
-import numba
+import numpy as np  # noqa: F401
 import gymnasium  # noqa: F401
-import scipy.spatial  # noqa: F401
 import onnxruntime  # noqa: F401
-
-
-@numba.njit(cache=True)
-def probe(x):
-    return x[0] + 1.0
-
-
-probe(np.zeros(2))
 print(time.perf_counter() - t0, time.process_time())
 """
 
@@ -235,8 +227,8 @@ def breakdown(robot: str, planners: list[str], scenarios: list[str], repeats: in
     floor_wall, floor_cpu = (statistics.median(f[i] for f in floor) for i in (0, 1))
     cols = [label for label, _ in PHASES] + ["cold_setup", "setup_cpu", "tts", "cold"]
     print(f"{robot}: medians over {repeats} repeats x {len(scs)} scenarios ({', '.join(scenarios)}) "
-          f"of fresh trial processes [s]; python -c pass: {interp:.3f}; third-party floor (numpy, numba, "
-          f"gymnasium, scipy.spatial, onnxruntime imports + numba's first cached dispatch): "
+          f"of fresh trial processes [s]; python -c pass: {interp:.3f}; third-party floor (numpy, "
+          f"gymnasium, onnxruntime imports): "
           f"{floor_wall:.3f} wall, {floor_cpu:.3f} CPU")
     print(f"{'planner':12} {'n':>3} " + " ".join(f"{c:>10}" for c in cols))
     for p in planners:
@@ -252,7 +244,8 @@ def breakdown(robot: str, planners: list[str], scenarios: list[str], repeats: in
         print(f"  {p}: total {total:.3f}: {top}")
         heavy = [h for h in HEAVY if h in modules[p]]
         print(f"  {p}: heavy packages imported by the trials: {', '.join(heavy) or 'none'} "
-              f"(of {', '.join(HEAVY)})")
+              f"(of {', '.join(HEAVY)}); kernels: {'numba' if 'numba' in modules[p] else 'C'}, scipy "
+              f"{'imported' if 'scipy' in modules[p] else 'not imported'}")
     return 0 if not failed else 1
 
 

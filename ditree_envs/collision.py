@@ -7,60 +7,20 @@ than ``r`` to the shared corner. A centre outside the map is a collision, and so
 touches the area outside the map. Touching (distance exactly ``r``) is not a collision.
 
 Each cell's 3 x 3 neighbourhood is precomputed as a 9-bit code, so one look-up per disc suffices.
+The test runs compiled (:mod:`ditree_envs.kernels`: C, or numba where C was not built);
+:meth:`DiscChecker.collides_numpy` is its readable numpy reference.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from . import kernels
 from .maze import Maze
 
 # bit layout of the neighbourhood code: (dr, dc) -> bit
 _BITS = {(-1, -1): 0, (-1, 0): 1, (-1, 1): 2, (0, -1): 3, (0, 0): 4, (0, 1): 5,
          (1, -1): 6, (1, 0): 7, (1, 1): 8}
-
-
-@njit(cache=True)
-def disc_hit(x, y, code, w, h, xc, yc, inv_s, rr):
-    """The exact test for one disc (centre x, y; radius rr in cell units); numba-compiled."""
-    u = (x + xc) * inv_s
-    v = (yc - y) * inv_s
-    if not (u >= 0.0 and u < w and v >= 0.0 and v < h):  # also catches NaN
-        return True
-    c = int(u)
-    r = int(v)
-    k = code[r * w + c]
-    if k & 16:
-        return True
-    if k == 0:
-        return False
-    fx = u - c
-    fy = v - r
-    gx = 1.0 - fx
-    gy = 1.0 - fy
-    lo_x = fx < rr
-    hi_x = gx < rr
-    lo_y = fy < rr
-    hi_y = gy < rr
-    if (lo_x and k & 8) or (hi_x and k & 32) or (lo_y and k & 2) or (hi_y and k & 128):
-        return True
-    rr2 = rr * rr
-    if lo_x and lo_y and k & 1 and fx * fx + fy * fy < rr2:
-        return True
-    if hi_x and lo_y and k & 4 and gx * gx + fy * fy < rr2:
-        return True
-    if lo_x and hi_y and k & 64 and fx * fx + gy * gy < rr2:
-        return True
-    if hi_x and hi_y and k & 256 and gx * gx + gy * gy < rr2:
-        return True
-    return False
-
-
-@njit(cache=True)
-def _discs_hit(xs, ys, code, w, h, xc, yc, inv_s, rr, out):
-    for i in range(xs.shape[0]):
-        out[i] = disc_hit(xs[i], ys[i], code, w, h, xc, yc, inv_s, rr)
 
 
 class DiscChecker:
@@ -88,15 +48,15 @@ class DiscChecker:
 
     @property
     def kernel_args(self) -> tuple:
-        """Arguments after (x, y) for :func:`disc_hit`, for robots that fuse their own kernels."""
+        """Arguments after (x, y) of :func:`ditree_envs.kernels.disc_hit` and its batched forms."""
         return (self._code, self._w, self._h, self._xc, self._yc, self._inv_s, self._rr)
 
     def collides(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """True where the disc centred at ``(x, y)`` touches a wall or the outside; any shape."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
         out = np.empty(x.shape, dtype=np.bool_)
-        _discs_hit(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(), *self.kernel_args,
-                   out.reshape(-1))
+        kernels.discs_hit(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(),
+                          *self.kernel_args, out.reshape(-1))
         return out
 
     def collides_numpy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -136,7 +96,7 @@ class DiscChecker:
 
     def collides_point(self, x: float, y: float) -> bool:
         """Scalar version for per-state callbacks; same result as :meth:`collides`."""
-        return bool(disc_hit(float(x), float(y), *self.kernel_args))
+        return bool(kernels.disc_hit(float(x), float(y), *self.kernel_args))
 
     def clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Distance from the disc centre(s) to the nearest wall or map edge, minus the radius.

@@ -21,8 +21,6 @@ simulated and checked, so a bad subgoal costs time, not validity.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from ditree_envs.collision import DiscChecker
 from ditree_envs.maze import Maze
@@ -84,6 +82,11 @@ class GeodesicGuide:
             src.append(a[ok])
             dst.append(b[ok])
             w.append(np.full(int(ok.sum()), np.hypot(dr, dc) * self.res))
+        # imported here, not with the module: the tree imports this module, and scipy.sparse (0.1-0.3 s)
+        # is then in the cold start of every trial, guided or not; a guided search pays it once
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
         n = H * W
         graph = csr_matrix((np.concatenate(w), (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
         candidates = np.flatnonzero(free)

@@ -5,9 +5,11 @@ State (6-D): ``x, y`` [m], ``psi`` heading [rad], ``v`` forward speed [m/s], ``D
 steering rate [rad/s]: the controls are rates, not levels.
 
 The model's equations live in one function, :func:`derivatives`, written against a math backend.
-The same function builds the CasADi symbolic model (:func:`casadi_model`), the batched numpy
-integrator :func:`propagate` that the env, the planners, the data generator and the validator all
-call, and the scalar :func:`step_scalar` used inside OMPL's per-step Python callbacks.
+The same function builds the CasADi symbolic model (:func:`casadi_model`) and the batched numpy
+integrator :func:`propagate_numpy`. :func:`propagate`, which the env, the planners, the data
+generator and the validator all call, and the scalar :func:`step_scalar` used inside OMPL's
+per-step callbacks run the same equations compiled (``ditree_envs/_ckernels.c``, or numba where
+C was not built: :mod:`ditree_envs.kernels`); the tests hold the three to the same numbers.
 
 Limits (a deliberate choice; the paper's code declares them but enforces only the first and v):
     * actions are clipped to ``u_D in [-10, 10]`` and ``u_delta in [-2, 2]``;
@@ -22,8 +24,8 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
-from numba import njit
 
+from .. import kernels
 from ..problem import check_batch
 
 DT = 0.02  # s, one env step = one explicit Euler step
@@ -56,6 +58,15 @@ PARAM_NAMES = ("M", "C1", "C2", "CM1", "CM2", "CR0", "CR2")
 def nominal_params() -> dict[str, float]:
     """The constants of the nominal car, by :data:`PARAM_NAMES` (a perturbed model changes them)."""
     return {"M": M, "C1": C1, "C2": C2, "CM1": CM1, "CM2": CM2, "CR0": CR0, "CR2": CR2}
+
+
+def model_vector(params=None) -> np.ndarray:
+    """The constants and limits the compiled kernels read, ``[18]``: :data:`PARAM_NAMES`' seven
+    constants, ``DT``, then the (low, high) pairs of ``u_D``, ``u_delta``, ``D``, ``delta`` and
+    ``v`` (``ditree_envs/_ckernels.c``, ``car_step``)."""
+    p = nominal_params() if params is None else params
+    return np.array([float(p[k]) for k in PARAM_NAMES] + [DT, ACTION_LOW[0], ACTION_HIGH[0], ACTION_LOW[1],
+                     ACTION_HIGH[1], *D_LIMITS, *DELTA_LIMITS, *V_LIMITS], dtype=np.float64)
 
 
 def _make_derivatives(cos, sin, tanh, params=None):
@@ -122,48 +133,13 @@ def terminal_speed(params=None) -> float:
     return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
 
 
+#: :func:`model_vector` of the nominal car, what :func:`propagate` and :func:`step_scalar` use.
+MODEL_VECTOR = model_vector()
+MODEL_VECTOR.flags.writeable = False
+
+
 def _check_shapes(states: np.ndarray, actions: np.ndarray) -> None:
     check_batch(states, actions, STATE_DIM, ACTION_DIM)
-
-
-_derivs_scalar = njit(cache=True)(_make_derivatives(math.cos, math.sin, math.tanh))
-
-
-@njit(cache=True)
-def _clipf(v, lo, hi):
-    return lo if v < lo else (hi if v > hi else v)
-
-
-@njit(cache=True)
-def _step(x, y, psi, v, D, delta, u_D, u_delta):
-    u_D = _clipf(u_D, ACTION_LOW[0], ACTION_HIGH[0])
-    u_delta = _clipf(u_delta, ACTION_LOW[1], ACTION_HIGH[1])
-    dx, dy, dpsi, dv, dD, ddelta = _derivs_scalar(x, y, psi, v, D, delta, u_D, u_delta)
-    return (x + DT * dx, y + DT * dy, psi + DT * dpsi, _clipf(v + DT * dv, V_LIMITS[0], V_LIMITS[1]),
-            _clipf(D + DT * dD, D_LIMITS[0], D_LIMITS[1]),
-            _clipf(delta + DT * ddelta, DELTA_LIMITS[0], DELTA_LIMITS[1]))
-
-
-@njit(cache=True)
-def _propagate_kernel(states, actions, out):
-    B, T = actions.shape[0], actions.shape[1]
-    for b in range(B):
-        x, y, psi, v, D, delta = (states[b, 0], states[b, 1], states[b, 2], states[b, 3],
-                                  states[b, 4], states[b, 5])
-        out[b, 0, 0] = x
-        out[b, 0, 1] = y
-        out[b, 0, 2] = psi
-        out[b, 0, 3] = v
-        out[b, 0, 4] = D
-        out[b, 0, 5] = delta
-        for t in range(T):
-            x, y, psi, v, D, delta = _step(x, y, psi, v, D, delta, actions[b, t, 0], actions[b, t, 1])
-            out[b, t + 1, 0] = x
-            out[b, t + 1, 1] = y
-            out[b, t + 1, 2] = psi
-            out[b, t + 1, 3] = v
-            out[b, t + 1, 4] = D
-            out[b, t + 1, 5] = delta
 
 
 def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -171,14 +147,15 @@ def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
 
     Row ``t`` of the result is the state after ``t`` steps; row 0 is the input state. Stateless
     and deterministic; explicit Euler at :data:`DT` with the limits of the module docstring.
-    Compiled with numba from :func:`derivatives`' equations (the per-step numpy version,
-    :func:`propagate_numpy`, gives the same numbers and is kept as the readable reference).
+    Runs compiled (:mod:`ditree_envs.kernels`, :data:`MODEL_VECTOR`'s constants); the per-step
+    numpy version of :func:`derivatives`' equations, :func:`propagate_numpy`, gives the same numbers
+    and is the readable reference.
     """
     states = np.ascontiguousarray(states, dtype=np.float64)
     actions = np.ascontiguousarray(actions, dtype=np.float64)
     _check_shapes(states, actions)
     out = np.empty((actions.shape[0], actions.shape[1] + 1, STATE_DIM))
-    _propagate_kernel(states, actions, out)
+    kernels.car_propagate(states, actions, MODEL_VECTOR, actions.shape[0], actions.shape[1], out)
     return out
 
 
@@ -212,8 +189,8 @@ def propagate_numpy(states: np.ndarray, actions: np.ndarray, params=None) -> np.
 
 def step_scalar(s, u_D: float, u_delta: float) -> tuple[float, ...]:
     """One Euler step for one state given as six floats; for per-step callbacks (OMPL)."""
-    return _step(float(s[0]), float(s[1]), float(s[2]), float(s[3]), float(s[4]), float(s[5]),
-                 float(u_D), float(u_delta))
+    return kernels.car_step(float(s[0]), float(s[1]), float(s[2]), float(s[3]), float(s[4]), float(s[5]),
+                            float(u_D), float(u_delta), MODEL_VECTOR)
 
 
 def wrap_angle(a):

@@ -6,9 +6,9 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
 
-from ..collision import DiscChecker, disc_hit
+from .. import kernels
+from ..collision import DiscChecker
 from ..local_map import LocalMapSampler, to_heading_frame
 from ..maze import Maze
 from . import dynamics
@@ -19,17 +19,6 @@ GOAL_TOLERANCE = 0.5   # m
 LOCAL_MAP_SIZE = 20    # samples per side
 LOCAL_MAP_SCALE = 0.2  # m per sample (a 4 m x 4 m window, rotated with the car)
 CELL_SIZE = 1.0
-
-
-@njit(cache=True)
-def _footprint_hits(states, code, w, h, xc, yc, inv_s, rr, out):
-    """Both footprint discs of each state [N, >=3] against the grid (numba-compiled)."""
-    for i in range(states.shape[0]):
-        x, y, psi = states[i, 0], states[i, 1], states[i, 2]
-        c = math.cos(psi) * DISC_OFFSET
-        s = math.sin(psi) * DISC_OFFSET
-        out[i] = (disc_hit(x + c, y + s, code, w, h, xc, yc, inv_s, rr)
-                  or disc_hit(x - c, y - s, code, w, h, xc, yc, inv_s, rr))
 
 
 @lru_cache(maxsize=64)
@@ -74,7 +63,7 @@ class CarRobot:
         s = np.asarray(states, dtype=np.float64)
         flat = np.ascontiguousarray(s.reshape(-1, s.shape[-1]))
         out = np.empty(flat.shape[0], dtype=np.bool_)
-        _footprint_hits(flat, *_checker(maze).kernel_args, out)
+        kernels.heading_pair_hits(flat, flat.shape[1], DISC_OFFSET, *_checker(maze).kernel_args, out)
         return out.reshape(s.shape[:-1])
 
     def clearance(self, maze: Maze, states: np.ndarray) -> np.ndarray:

@@ -32,8 +32,8 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
 
+from .. import kernels
 from ..collision import DiscChecker
 from ..local_map import LocalMapSampler
 from ..maze import Maze
@@ -61,21 +61,10 @@ ACTION_HIGH = np.ones(ACTION_DIM)
 V_STEP_MAX = (MASS * V_CLIP + DT * GEAR) / (MASS + DT * DAMPING)
 
 
-@njit(cache=True)
-def _propagate_kernel(states, actions, out):
-    a = MASS / (MASS + DT * DAMPING)
-    g = DT * GEAR / (MASS + DT * DAMPING)
-    for b in range(states.shape[0]):
-        x, y, vx, vy = states[b, 0], states[b, 1], states[b, 2], states[b, 3]
-        out[b, 0, 0], out[b, 0, 1], out[b, 0, 2], out[b, 0, 3] = x, y, vx, vy
-        for t in range(actions.shape[1]):
-            ux = min(max(actions[b, t, 0], -1.0), 1.0)
-            uy = min(max(actions[b, t, 1], -1.0), 1.0)
-            vx = a * min(max(vx, -V_CLIP), V_CLIP) + g * ux
-            vy = a * min(max(vy, -V_CLIP), V_CLIP) + g * uy
-            x = x + DT * vx
-            y = y + DT * vy
-            out[b, t + 1, 0], out[b, t + 1, 1], out[b, t + 1, 2], out[b, t + 1, 3] = x, y, vx, vy
+#: The constants the compiled rollout reads (``ditree_envs/_ckernels.c``, ``point_propagate``):
+#: the velocity's decay and the action's gain per step, ``DT`` and ``V_CLIP``.
+MODEL_VECTOR = np.array([MASS / (MASS + DT * DAMPING), DT * GEAR / (MASS + DT * DAMPING), DT, V_CLIP])
+MODEL_VECTOR.flags.writeable = False
 
 
 def step_scalar(s, u) -> list[float]:
@@ -93,7 +82,7 @@ def propagate(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     actions = np.ascontiguousarray(actions, dtype=np.float64)
     check_batch(states, actions, STATE_DIM, ACTION_DIM)
     out = np.empty((actions.shape[0], actions.shape[1] + 1, STATE_DIM))
-    _propagate_kernel(states, actions, out)
+    kernels.point_propagate(states, actions, MODEL_VECTOR, actions.shape[0], actions.shape[1], out)
     return out
 
 

@@ -15,7 +15,13 @@ from ditree_envs.scenarios import read_scenario_file
 
 def test_the_car_trial_code_imports_no_heavy_package():
     """What a car DiTree trial process imports up to its plan: no torch (the shipped ONNX graph),
-    no CasADi, matplotlib, MuJoCo, pandas or OMPL, and not the results store or analysis."""
+    no CasADi, matplotlib, MuJoCo, pandas or OMPL, not the results store or analysis, and, where
+    the C kernels are built, neither numba nor scipy."""
+    from ditree_envs import kernels
+
+    heavy = HEAVY + ("benchmarks.analysis", "benchmarks.store")
+    if kernels.BACKEND == "c":
+        heavy += ("numba", "scipy")
     code = ("import sys\n"
             "import benchmarks.cli, benchmarks.trial_process\n"
             "from benchmarks.trials import make_problem\n"
@@ -24,7 +30,7 @@ def test_the_car_trial_code_imports_no_heavy_package():
             "import planners.rrt_uniform\n"
             "p = make_problem('car', get_scenario('ValSmall', 'car'), 0)\n"
             "prepare_planner(make_planner('ditree'), p)\n"
-            f"heavy = {HEAVY!r} + ('benchmarks.analysis', 'benchmarks.store')\n"
+            f"heavy = {heavy!r}\n"
             "print(' '.join(m for m in heavy if m in sys.modules) or 'none')\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

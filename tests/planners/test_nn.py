@@ -5,7 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planners.nn import NearestNeighbors
+import planners.nn
+from planners.nn import CompiledKDTree, NearestNeighbors, ScipyKDTree
+
+TREES = [ScipyKDTree] + ([CompiledKDTree] if planners.nn.kernels.BACKEND == "c" else [])
+
+
+@pytest.fixture(params=TREES, ids=lambda t: t.__name__)
+def tree_class(request, monkeypatch):
+    """Each index test runs once per KD-tree (the compiled one where the C kernels are built)."""
+    monkeypatch.setattr(planners.nn, "KDTree", request.param)
+    return request.param
 
 
 def _brute_nearest(pts, alive, q):
@@ -15,7 +25,7 @@ def _brute_nearest(pts, alive, q):
 
 
 @pytest.mark.parametrize("dim", [2, 4])
-def test_nearest_matches_brute_force_during_incremental_inserts(dim):
+def test_nearest_matches_brute_force_during_incremental_inserts(dim, tree_class):
     rng = np.random.default_rng(dim)
     nn = NearestNeighbors(dim, min_buffer=16, max_buffer=64)
     pts = np.zeros((0, dim))
@@ -34,7 +44,7 @@ def test_nearest_matches_brute_force_during_incremental_inserts(dim):
     assert len(nn) == len(pts)
 
 
-def test_newest_point_is_found_immediately():
+def test_newest_point_is_found_immediately(tree_class):
     nn = NearestNeighbors(2)
     nn.add(np.zeros((300, 2)) + 10.0)
     j = nn.add([0.0, 0.0])[0]
@@ -42,7 +52,7 @@ def test_newest_point_is_found_immediately():
     assert i[0] == j and d[0] == pytest.approx(0.1)
 
 
-def test_removal_and_radius_queries_match_brute_force():
+def test_removal_and_radius_queries_match_brute_force(tree_class):
     rng = np.random.default_rng(7)
     nn = NearestNeighbors(2, min_buffer=32, max_buffer=32)
     pts = rng.uniform(0, 10, (2000, 2))
@@ -72,3 +82,37 @@ def test_removal_and_radius_queries_match_brute_force():
 def test_empty_index_raises():
     with pytest.raises(ValueError):
         NearestNeighbors(2).nearest(np.zeros((1, 2)))
+
+
+@pytest.mark.parametrize("n,dim", [(1, 3), (7, 2), (9, 2), (1000, 4), (3000, 6)])
+def test_both_kd_trees_match_brute_force_with_masks_and_ties(n, dim, tree_class):
+    """The static trees alone: rows map back through ``perm``; masked queries skip dead rows;
+    coordinates on a coarse lattice make many exact ties on the split values."""
+    rng = np.random.default_rng(n)
+    pts = np.round(rng.uniform(-3, 3, (n, dim)) * 2) / 2
+    tree = tree_class(pts)
+    assert sorted(tree.perm.tolist()) == list(range(n))
+    q = rng.uniform(-4, 4, (50, dim))
+    rows, dist = tree.nearest(q, masked=False)
+    bi, bd = _brute_nearest(pts, np.ones(n, bool), q)
+    np.testing.assert_allclose(dist, bd, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(pts[tree.perm[rows]] - q, axis=1), bd, atol=1e-12)
+    if tree_class is CompiledKDTree:  # ties go to the lowest input index, as brute force's argmin
+        np.testing.assert_array_equal(tree.perm[rows], bi)
+    alive = rng.uniform(size=n) < 0.3
+    tree.live[:] = alive[tree.perm]
+    rows, dist = tree.nearest(q, masked=True)
+    if alive.any():
+        bi, bd = _brute_nearest(pts, alive, q)
+        np.testing.assert_allclose(dist, bd, rtol=0, atol=1e-12)
+        assert alive[tree.perm[rows]].all()
+        if tree_class is CompiledKDTree:
+            np.testing.assert_array_equal(tree.perm[rows], bi)
+    else:
+        assert (rows == -1).all() and np.isinf(dist).all()
+    for r in (0.0, 0.5, 1.0, 2.5):
+        for k, got in enumerate(tree.within(q[:5], r, masked=True)):
+            want = np.flatnonzero(alive & (np.linalg.norm(pts - q[k], axis=1) <= r))
+            np.testing.assert_array_equal(np.sort(tree.perm[got]), want)
+        exact = tree.within(pts[:1], 0.0, masked=False)[0]  # distance 0 is within radius 0
+        assert 0 in tree.perm[exact]
