@@ -178,3 +178,17 @@ def test_a_car_plan_runs_on_the_numba_fallback():
                          env={**os.environ, "DITREE_KERNELS": "numba", "PYTHONWARNINGS": "ignore"})
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["numba", "ScipyKDTree", "True", "True"]
+
+
+def test_a_missing_build_falls_back_to_numba_with_a_warning_that_says_how_to_build(monkeypatch):
+    import ditree_envs
+
+    monkeypatch.setitem(sys.modules, "ditree_envs._ckernels", None)  # makes the import fail
+    monkeypatch.delattr(ditree_envs, "_ckernels", raising=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        impl, name = kernels._load("auto")
+    assert name == "numba" and impl is N
+    assert any("not built" in str(w.message) and "pip install -e ." in str(w.message) for w in caught)
+    with pytest.raises(ImportError, match="DITREE_KERNELS=c: the C kernels are not built"):
+        kernels._load("c")
