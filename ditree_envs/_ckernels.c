@@ -14,10 +14,17 @@
  * fast-math and no FMA contraction (-ffp-contract=off in setup.py), libm's cos, sin and tanh as
  * numba calls them; the tests compare the backends bit for bit.
  */
+#define _GNU_SOURCE /* sincos */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+
+#if defined(__GLIBC__) || defined(__linux__)
+#define SINCOS(a, s, c) sincos((a), (s), (c))
+#else
+#define SINCOS(a, s, c) (*(s) = sin(a), *(c) = cos(a))
+#endif
 
 #ifndef DITREE_SOURCE_HASH
 #define DITREE_SOURCE_HASH "unknown"
@@ -179,8 +186,10 @@ static inline void car_step(const double *p, double s[6], double u_D, double u_d
     u_delta = clipf(u_delta, p[10], p[11]);
     double fx = (cm1 - cm2 * v) * D - cr2 * v * v - cr0 * tanh(5.0 * v);
     double beta = c1 * delta;
-    double dx = v * cos(psi + beta);
-    double dy = v * sin(psi + beta);
+    double sh, ch; /* glibc's sincos gives sin's and cos's bits in one call */
+    SINCOS(psi + beta, &sh, &ch);
+    double dx = v * ch;
+    double dy = v * sh;
     double dpsi = c2 * v * delta;
     double dv = (fx / m) * cos(beta);
     s[0] = x + dt * dx;
