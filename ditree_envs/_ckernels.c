@@ -200,27 +200,46 @@ static inline void car_step(const double *p, double s[6], double u_D, double u_d
     s[5] = clipf(delta + dt * u_delta, p[14], p[15]);
 }
 
+/* The arguments of a rollout: states[B, dim], actions[B, T, 2], model[model_len], B, T,
+ * out[B, T+1, dim]; parsed and size-checked (0 and an exception on failure). */
+typedef struct {
+    Py_buffer st, ac, md, out;
+    Py_ssize_t B, T;
+} rollout_t;
+
+static void rollout_release(rollout_t *r)
+{
+    Py_buffer *bufs[] = {&r->st, &r->ac, &r->md, &r->out};
+    release(bufs, 4);
+}
+
+static int rollout_parse(PyObject *args, const char *name, Py_ssize_t dim, Py_ssize_t model_len, rollout_t *r)
+{
+    if (!PyArg_ParseTuple(args, "y*y*y*nnw*", &r->st, &r->ac, &r->md, &r->B, &r->T, &r->out))
+        return 0;
+    const Py_ssize_t d = (Py_ssize_t)sizeof(double), B = r->B, T = r->T;
+    if (B < 0 || T < 0) {
+        PyErr_Format(PyExc_ValueError, "%s: negative B or T", name);
+        rollout_release(r);
+        return 0;
+    }
+    if (!need(&r->st, B * dim * d, "states") || !need(&r->ac, B * T * 2 * d, "actions")
+        || !need(&r->md, model_len * d, "model") || !need(&r->out, B * (T + 1) * dim * d, "out")) {
+        rollout_release(r);
+        return 0;
+    }
+    return 1;
+}
+
 /* car_propagate(states[B, 6], actions[B, T, 2], model[18], B, T, out[B, T+1, 6]) */
 static PyObject *py_car_propagate(PyObject *self, PyObject *args)
 {
-    Py_buffer st, ac, md, out;
-    Py_ssize_t B, T;
-    if (!PyArg_ParseTuple(args, "y*y*y*nnw*", &st, &ac, &md, &B, &T, &out))
+    rollout_t r;
+    if (!rollout_parse(args, "car_propagate", 6, CAR_MODEL_LEN, &r))
         return NULL;
-    Py_buffer *bufs[] = {&st, &ac, &md, &out};
-    const Py_ssize_t d = (Py_ssize_t)sizeof(double);
-    if (B < 0 || T < 0) {
-        PyErr_SetString(PyExc_ValueError, "car_propagate: negative B or T");
-        release(bufs, 4);
-        return NULL;
-    }
-    if (!need(&st, B * 6 * d, "states") || !need(&ac, B * T * 2 * d, "actions")
-        || !need(&md, CAR_MODEL_LEN * d, "model") || !need(&out, B * (T + 1) * 6 * d, "out")) {
-        release(bufs, 4);
-        return NULL;
-    }
-    const double *s0 = (const double *)st.buf, *a = (const double *)ac.buf, *p = (const double *)md.buf;
-    double *o = (double *)out.buf;
+    const Py_ssize_t B = r.B, T = r.T;
+    const double *s0 = (const double *)r.st.buf, *a = (const double *)r.ac.buf, *p = (const double *)r.md.buf;
+    double *o = (double *)r.out.buf;
     for (Py_ssize_t b = 0; b < B; b++) {
         double s[6];
         double *ob = o + b * (T + 1) * 6;
@@ -233,7 +252,7 @@ static PyObject *py_car_propagate(PyObject *self, PyObject *args)
                 ob[(t + 1) * 6 + i] = s[i];
         }
     }
-    release(bufs, 4);
+    rollout_release(&r);
     Py_RETURN_NONE;
 }
 
@@ -261,25 +280,13 @@ static PyObject *py_car_step(PyObject *self, PyObject *args)
  * out[B, T+1, 4]); actions are clipped to [-1, 1] */
 static PyObject *py_point_propagate(PyObject *self, PyObject *args)
 {
-    Py_buffer st, ac, md, out;
-    Py_ssize_t B, T;
-    if (!PyArg_ParseTuple(args, "y*y*y*nnw*", &st, &ac, &md, &B, &T, &out))
+    rollout_t r;
+    if (!rollout_parse(args, "point_propagate", 4, 4, &r))
         return NULL;
-    Py_buffer *bufs[] = {&st, &ac, &md, &out};
-    const Py_ssize_t d = (Py_ssize_t)sizeof(double);
-    if (B < 0 || T < 0) {
-        PyErr_SetString(PyExc_ValueError, "point_propagate: negative B or T");
-        release(bufs, 4);
-        return NULL;
-    }
-    if (!need(&st, B * 4 * d, "states") || !need(&ac, B * T * 2 * d, "actions") || !need(&md, 4 * d, "model")
-        || !need(&out, B * (T + 1) * 4 * d, "out")) {
-        release(bufs, 4);
-        return NULL;
-    }
-    const double *s0 = (const double *)st.buf, *a = (const double *)ac.buf, *p = (const double *)md.buf;
+    const Py_ssize_t B = r.B, T = r.T;
+    const double *s0 = (const double *)r.st.buf, *a = (const double *)r.ac.buf, *p = (const double *)r.md.buf;
     const double ka = p[0], kg = p[1], dt = p[2], vc = p[3];
-    double *o = (double *)out.buf;
+    double *o = (double *)r.out.buf;
     for (Py_ssize_t b = 0; b < B; b++) {
         double x = s0[b * 4], y = s0[b * 4 + 1], vx = s0[b * 4 + 2], vy = s0[b * 4 + 3];
         double *ob = o + b * (T + 1) * 4;
@@ -291,11 +298,11 @@ static PyObject *py_point_propagate(PyObject *self, PyObject *args)
             vy = ka * clipf(vy, -vc, vc) + kg * uy;
             x = x + dt * vx;
             y = y + dt * vy;
-            double *r = ob + (t + 1) * 4;
-            r[0] = x, r[1] = y, r[2] = vx, r[3] = vy;
+            double *row = ob + (t + 1) * 4;
+            row[0] = x, row[1] = y, row[2] = vx, row[3] = vy;
         }
     }
-    release(bufs, 4);
+    rollout_release(&r);
     Py_RETURN_NONE;
 }
 
@@ -406,6 +413,16 @@ static PyObject *py_kd_build(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+static inline double sq_dist(const double *a, const double *b, Py_ssize_t d)
+{
+    double s = 0.0;
+    for (Py_ssize_t k = 0; k < d; k++) {
+        double e = a[k] - b[k];
+        s += e * e;
+    }
+    return s;
+}
+
 static void kd_nearest_rec(const kd_t *t, Py_ssize_t node, Py_ssize_t lo, Py_ssize_t hi, int level,
                            const double *q, double *best, Py_ssize_t *arg)
 {
@@ -413,12 +430,7 @@ static void kd_nearest_rec(const kd_t *t, Py_ssize_t node, Py_ssize_t lo, Py_ssi
         for (Py_ssize_t i = lo; i < hi; i++) {
             if (t->live != NULL && !t->live[i])
                 continue;
-            const double *p = t->pts + i * t->d;
-            double s = 0.0;
-            for (Py_ssize_t k = 0; k < t->d; k++) {
-                double e = q[k] - p[k];
-                s += e * e;
-            }
+            double s = sq_dist(q, t->pts + i * t->d, t->d);
             if (s < *best || (s == *best && *arg >= 0 && t->order[i] < t->order[*arg])) {
                 *best = s;
                 *arg = i;
@@ -447,12 +459,7 @@ static Py_ssize_t kd_within_rec(const kd_t *t, Py_ssize_t node, Py_ssize_t lo, P
         for (Py_ssize_t i = lo; i < hi; i++) {
             if (t->live != NULL && !t->live[i])
                 continue;
-            const double *p = t->pts + i * t->d;
-            double s = 0.0;
-            for (Py_ssize_t k = 0; k < t->d; k++) {
-                double e = q[k] - p[k];
-                s += e * e;
-            }
+            double s = sq_dist(q, t->pts + i * t->d, t->d);
             if (s <= r2)
                 out[count++] = i;
         }

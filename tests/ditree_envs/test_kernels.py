@@ -153,7 +153,11 @@ def test_a_stale_build_falls_back_to_numba_with_a_warning(monkeypatch):
 
 
 def test_the_built_module_matches_its_source():
+    """Where the C kernels must be there (CI sets DITREE_REQUIRE_C_KERNELS=1: its machine has a
+    compiler), a failed or stale build is a failure, not a skip of every C test."""
     if C is None:
+        if os.environ.get("DITREE_REQUIRE_C_KERNELS") == "1":
+            pytest.fail(f"DITREE_REQUIRE_C_KERNELS=1 but the C kernels cannot be used: {C_MISSING}")
         pytest.skip(f"not built: {C_MISSING}")
     assert C.SOURCE_HASH == kernels._source_hash()
 
