@@ -14,7 +14,9 @@ and the KD-tree is rebuilt once the removed points are a large fraction of it.
 The KD-tree is the C kernels' (``ditree_envs/_ckernels.c``, :class:`CompiledKDTree`), which skips
 removed points during the search; where those kernels are not built it is ``scipy.spatial.cKDTree``
 (:class:`ScipyKDTree`, which widens a k-nearest query past removed points). Both return the same
-neighbours; the compiled one keeps scipy (0.1-0.3 s to import) out of a fresh process.
+neighbours up to ties: of points at exactly the same distance the compiled tree returns the lowest
+id, as the brute-force buffer does, scipy's whichever its traversal meets first. The compiled one
+keeps scipy (0.1-0.5 s to import) out of a fresh process.
 
 Queries are batched (``queries[K, d]``), which DiTree uses to expand several nodes per policy call.
 The metric is Euclidean in feature space; weight or embed coordinates (e.g. ``cos``/``sin`` of a
