@@ -63,16 +63,16 @@ V_STEP_MAX = (MASS * V_CLIP + DT * GEAR) / (MASS + DT * DAMPING)
 
 #: The constants the compiled rollout reads (``ditree_envs/_ckernels.c``, ``point_propagate``):
 #: the velocity's decay and the action's gain per step, ``DT`` and ``V_CLIP``.
-MODEL_VECTOR = np.array([MASS / (MASS + DT * DAMPING), DT * GEAR / (MASS + DT * DAMPING), DT, V_CLIP])
+_DECAY = MASS / (MASS + DT * DAMPING)      # the velocity kept per step
+_GAIN = DT * GEAR / (MASS + DT * DAMPING)  # the velocity one unit of action adds per step
+MODEL_VECTOR = np.array([_DECAY, _GAIN, DT, V_CLIP])
 MODEL_VECTOR.flags.writeable = False
 
 
 def step_scalar(s, u) -> list[float]:
     """One step of :func:`propagate` on plain lists (OMPL's per-state callback)."""
-    a = MASS / (MASS + DT * DAMPING)
-    g = DT * GEAR / (MASS + DT * DAMPING)
-    vx = a * min(max(s[2], -V_CLIP), V_CLIP) + g * min(max(u[0], -1.0), 1.0)
-    vy = a * min(max(s[3], -V_CLIP), V_CLIP) + g * min(max(u[1], -1.0), 1.0)
+    vx = _DECAY * min(max(s[2], -V_CLIP), V_CLIP) + _GAIN * min(max(u[0], -1.0), 1.0)
+    vy = _DECAY * min(max(s[3], -V_CLIP), V_CLIP) + _GAIN * min(max(u[1], -1.0), 1.0)
     return [s[0] + DT * vx, s[1] + DT * vy, vx, vy]
 
 
