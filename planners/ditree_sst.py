@@ -30,6 +30,13 @@ time-optimal; ``"length_m"`` minimises planar length). Three mechanisms improve 
   goal, edge after edge, each aimed ``follow_lookahead_m`` along the path ahead of the point it
   has reached; a rollout that arrives sooner replaces the tail (:meth:`DiTreeSSTBackbone._follow`), after
   the same re-simulation from the start.
+* **The improved path joins the tree** (``inject``): each path a shortcut or a follow makes is
+  added to the tree as a chain of nodes (one every ``inject_steps`` steps where SST's witness rule
+  accepts one), so the tree's later expansions start from the best path's states too, not only
+  from its own, dearer branches (off by default: it did not pay on validation).
+* **Guided follows** (``follow_guide_share`` of the follow batches; the ant's default 0.5): the
+  rows aim at the map heuristic's subgoals, along the maze's shortest route, instead of along
+  the path, which is how a path leaves the route its first solution took.
 * ``anytime=False`` stops at the first solution (then ditree-sst is DiTree on SST's tree rules).
 
 Every improvement is recorded in ``PlanResult.cost_history`` (``[t, cost]``); ``extra`` counts the
@@ -102,13 +109,30 @@ class DiTreeSSTConfig(DiTreeConfig):
     follow_lookahead_m: float | None = param(None, "how far along the path, from the point a "
                                                    "follow rollout has reached, its target lies "
                                                    "[m]; None: the robot's default")
+    follow_guide_share: float | None = param(None, "share of the follow batches that aim at the "
+                                                   "map heuristic's subgoals (guide_lookahead_m "
+                                                   "along the maze's shortest route) instead of "
+                                                   "along the path: a way onto a shorter route "
+                                                   "than the path's; needs the map heuristic; "
+                                                   "None: the robot's default (0 where it has "
+                                                   "none)")
+    inject: bool | None = param(None, "add each path the shortcuts or follows make to the tree, "
+                                      "as a chain of nodes under SST's witness rule, so the tree "
+                                      "grows from the best path's states and not only from its "
+                                      "own; None: the robot's default (False where it has "
+                                      "none: on the car's and the ant's validation scenarios "
+                                      "it did not pay, docs/anytime.md)")
+    inject_steps: int = param(0, "env steps between the injected nodes; 0: edge_steps / 8 (the "
+                                 "shortest Monte-Carlo edge)")
 
     RANGES: ClassVar[Ranges] = {**DiTreeConfig.RANGES, "selection_radius": (0.0, None),
                                 "pruning_radius": (0.0, None), "shortcut_share": (0.0, 1.0),
                                 "uniform_share": (0.0, 1.0),
                                 "shortcut_batch": (1, None), "shortcut_goal_share": (0.0, 1.0),
                                 "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None),
-                                "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None)}
+                                "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None),
+                                "follow_guide_share": (0.0, 1.0),
+                                "inject_steps": (0, None)}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -116,12 +140,20 @@ class DiTreeSSTConfig(DiTreeConfig):
 
 
 #: The values of the per-robot shares for a robot whose registry entry has none.
-FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25}
+FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
+             "follow_guide_share": 0.0}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
     """``cfg`` with :data:`FALLBACKS` for the shares still unset (None)."""
     return replace(cfg, **{k: v for k, v in FALLBACKS.items() if getattr(cfg, k) is None})
+
+
+def check_guided_follows(cfg: DiTreeSSTConfig) -> None:
+    """Guided follows aim at the map heuristic's subgoals: they need ``guide_lookahead_m``."""
+    if cfg.follow_guide_share and not (cfg.guide_lookahead_m or 0) > 0:
+        raise ValueError(f"follow_guide_share={cfg.follow_guide_share} needs the map heuristic's "
+                         "subgoals: set guide_lookahead_m > 0 (or follow_guide_share=0)")
 
 
 class DiTreeSSTBackbone(SSTBackbone):
@@ -136,8 +168,10 @@ class DiTreeSSTBackbone(SSTBackbone):
 
     def __init__(self, sampler, cfg: DiTreeSSTConfig, shortcut_sampler=None):
         cfg = with_fallbacks(cfg)
+        check_guided_follows(cfg)
         edge = int(cfg.edge_steps or 64)
         self.mixture = MixtureSampler(sampler, UniformSampler(edge, edge, max(1, edge // 8)), 0.0)
+        self.inject_steps = int(cfg.inject_steps or max(1, edge // 8))
         super().__init__(cfg, sampler=self.mixture, implementation="ditree SST + flow policy")
         self.shortcut_sampler = shortcut_sampler if cfg.shortcut else None
 
@@ -151,7 +185,8 @@ class DiTreeSSTBackbone(SSTBackbone):
         self._improving_since: float | None = None
         self._shortcut_s = 0.0
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
-                               "follow_batches": 0, "follows_kept": 0}
+                               "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
+                               "nodes_injected": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -215,10 +250,35 @@ class DiTreeSSTBackbone(SSTBackbone):
         try:
             share = self.cfg.follow_share   # never None here: with_fallbacks
             if share > 0 and (share >= 1 or rng.random() < share):  # no draw when never or always
-                return self._follow(actions, cost, rng, deadline)
-            return self._shortcut(actions, cost, rng, deadline)
+                g = self.cfg.follow_guide_share
+                guided = g > 0 and (g >= 1 or rng.random() < g)
+                better = self._follow(actions, cost, rng, deadline, guided)
+            else:
+                better = self._shortcut(actions, cost, rng, deadline)
+            if better is not None and self.cfg.inject:
+                self._inject(*better)
+            return better
         finally:
             self._shortcut_s += time.perf_counter() - t0
+
+    def _inject(self, actions: np.ndarray, cost: float) -> None:
+        """Add the path of ``actions`` (whose states :meth:`_accept` left in ``self._path``) to
+        the tree, a node every ``inject_steps`` env steps, each through SST's :meth:`insert`
+        (witness and best-cost pruning, with the best cost not yet lowered to ``cost``). Where
+        the rules reject a node (a cheaper node already represents its witness ball, as the root
+        does for the first steps from rest), the edge from the last node added runs on to the next
+        node they accept."""
+        states, T, step = self._path, len(actions), self.inject_steps
+        parent, lo = 0, 0
+        for hi in list(range(step, T, step)) + [T]:
+            edge = states[lo + 1:hi + 1]
+            node = self.insert(parent, actions[lo:hi].copy(), edge.copy(),
+                               float(self.edge_cost(np.asarray(hi - lo),
+                                                    self.problem.path_length(states[lo:hi + 1]))),
+                               hi == T)
+            if node >= 0:
+                self.shortcut_stats["nodes_injected"] += 1
+                parent, lo = node, hi
 
     def _path_states(self, actions: np.ndarray) -> np.ndarray:
         if self._path_of is not actions:
@@ -304,7 +364,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         return new, c
 
     def _follow(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
-                deadline: Deadline):
+                deadline: Deadline, guided: bool = False):
         """One batch of policy rollouts that drive the rest of the best path anew, from
         ``shortcut_batch`` random path states to the goal, each aiming ``follow_lookahead_m``
         along the path ahead of the point it has reached; the one that arrives in the fewest
@@ -312,7 +372,11 @@ class DiTreeSSTBackbone(SSTBackbone):
 
         A row stops at a collision, once it is more than one edge behind the path's own schedule
         (it took more steps than the path needed to the point it reached), once it strays
-        farther than the lookahead from the path, or once it can no longer arrive sooner."""
+        farther than the lookahead from the path, or once it can no longer arrive sooner.
+
+        ``guided`` rows aim at the map heuristic's subgoals instead (the maze's shortest route to
+        the goal, which the path may not take), and stop at a collision, once they can no longer
+        arrive sooner, or after an edge that brought them no nearer the goal along that route."""
         problem, cfg = self.problem, self.cfg
         path = self._path_states(actions)
         T, K, E = len(actions), cfg.shortcut_batch, self.shortcut_sampler.edge_steps
@@ -328,10 +392,16 @@ class DiTreeSSTBackbone(SSTBackbone):
         alive = np.ones(K, dtype=bool)
         best_steps, best_row = T, -1
         self.shortcut_stats["follow_batches"] += 1
+        if guided:
+            self.shortcut_stats["guided_follows"] += 1
+            to_go = self.guide.cost_to_go(xy_path[start_i])
         while alive.any() and not deadline.expired():
             rows = np.flatnonzero(alive)
-            ahead = np.searchsorted(arc, arc[reached[rows]] + L)
-            targets = np.where((ahead > T)[:, None], problem.goal, xy_path[np.minimum(ahead, T)])
+            if guided:
+                targets = self.guide.subgoal(problem.robot.position(state[rows]))
+            else:
+                ahead = np.searchsorted(arc, arc[reached[rows]] + L)
+                targets = np.where((ahead > T)[:, None], problem.goal, xy_path[np.minimum(ahead, T)])
             edges = draw_edges(self.shortcut_sampler, problem, state[rows], targets, rng=rng,
                                prev_actions=prev[rows])
             traj = edges.trajectories(problem, state[rows])
@@ -350,6 +420,11 @@ class DiTreeSSTBackbone(SSTBackbone):
                     continue
                 taken[k] += E
                 chunks[k].append(edges.actions[r])
+                if guided:
+                    nearer = self.guide.cost_to_go(ends[r][None])[0]
+                    alive[k] = fb == E and nearer < to_go[k] and start_i[k] + taken[k] < best_steps
+                    to_go[k] = nearer
+                    continue
                 here = arc[reached[k]]   # the path points from here to 3 lookaheads on (arc is sorted)
                 window = np.arange(np.searchsorted(arc, here, "left"),
                                    np.searchsorted(arc, here + 3 * L, "right"))
@@ -380,6 +455,7 @@ class DiTreeSST(DiTree):
         if cfg.follow_share > 0 and cfg.follow_lookahead_m is None:
             raise ValueError(f"no default follow_lookahead_m for robot {robot!r}; set it with "
                              "follow_share > 0")
+        check_guided_follows(cfg)
         return cfg
 
     def _make_backbone(self, sampler, cfg: DiTreeSSTConfig, flow) -> DiTreeSSTBackbone:

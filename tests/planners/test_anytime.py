@@ -220,3 +220,87 @@ def test_follow_drives_the_tail_anew_and_keeps_only_valid_cheaper_paths(open_map
         assert (near | (np.linalg.norm(t - open_map.goal, axis=-1) < 1e-9)).all()
     with pytest.raises(ValueError, match="follow_share"):
         make_planner("ditree-sst", follow_share=2.0)
+
+
+def test_an_improved_path_joins_the_tree_as_a_chain_of_exact_nodes(open_map):
+    """With ``inject`` (the default) a kept splice enters the tree, a node every ``inject_steps``
+    steps: the chain's goal node costs what the new path costs and its actions are the path's, so
+    the tree can grow from the best path's states; with ``inject=False`` the tree is untouched."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert solution.success
+    detour = np.concatenate([np.zeros((50, open_map.action_dim)), solution.actions])
+    cost = len(detour) * open_map.dt
+    for inject in (True, False):
+        cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=8,
+                              shortcut_goal_share=0.0, shortcut_share=1.0, inject=inject,
+                              inject_steps=8)
+        backbone = DiTreeSSTBackbone(UniformSampler(64), cfg,
+                                     shortcut_sampler=_Replay(solution.actions, 32))
+        tree = Tree(open_map.start, open_map.action_dim)
+        backbone.reset(open_map, tree)
+        backbone.best_cost = cost
+        rng, deadline = np.random.default_rng(0), Deadline(10.0)
+        better = None
+        for _ in range(20):
+            better = backbone.improve(detour, cost, rng, deadline)
+            if better is not None:
+                break
+        assert better is not None
+        actions, new_cost = better
+        if not inject:
+            assert len(tree) == 1 and backbone.shortcut_stats["nodes_injected"] == 0
+            continue
+        n = backbone.shortcut_stats["nodes_injected"]
+        # the steps still waiting at the start are the root's witness's: one edge spans them
+        assert 0.5 * len(actions) / 8 < n <= -(-len(actions) // 8) and len(tree) == 1 + n
+        end = tree.count - 1
+        assert tree.edge_actions[1].shape[0] > 8 and tree.parent[1] == 0
+        assert tree.cost[end] == pytest.approx(new_cost)
+        np.testing.assert_array_equal(tree.path_actions(end), actions)
+        replay = open_map.propagate(open_map.start[None], actions[None])[0]
+        np.testing.assert_allclose(tree.states[end], replay[-1], atol=1e-12)
+        assert all(backbone.nn.alive(i) for i in range(1, tree.count))  # the chain is active
+
+
+def test_guided_follows_aim_at_the_map_heuristics_subgoals(open_map):
+    """With ``follow_guide_share=1`` every follow rollout aims at the map heuristic's subgoal
+    from where it stands (not at the path), and a kept tail is valid and cheaper; without the
+    heuristic's lookahead the setting is refused by name."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("ditree").plan(open_map, 5.0, 0)
+    assert solution.success
+    detour = np.concatenate([np.zeros((50, open_map.action_dim)), solution.actions])
+    cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=8,
+                          follow_share=1.0, follow_lookahead_m=1.0, follow_guide_share=1.0,
+                          guide_lookahead_m=0.5, inject=False)
+    drive = _Drive(solution.actions, 16)
+    backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=drive)
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    assert backbone.guide is not None
+    cost = len(detour) * open_map.dt
+    rng, deadline = np.random.default_rng(0), Deadline(10.0)
+    kept = None
+    for _ in range(10):
+        drive.restart()
+        out = backbone.improve(detour, cost, rng, deadline)
+        if out is not None:
+            kept = out
+            break
+    assert backbone.shortcut_stats["guided_follows"] >= 1
+    guide = backbone.guide
+    for t in drive.targets:  # each one is the subgoal of some position: a grid point or the goal
+        on_grid = np.linalg.norm(t[:, None] - guide.xy[None], axis=-1).min(axis=1) < 1e-9
+        assert (on_grid | (np.linalg.norm(t - open_map.goal, axis=-1) < 1e-9)).all()
+    assert kept is not None
+    actions, new_cost = kept
+    assert new_cost < cost and backbone.shortcut_stats["follows_kept"] == 1
+    replay = open_map.propagate(open_map.start[None], actions[None])[0]
+    assert open_map.is_valid(replay).all() and open_map.goal_reached(replay[-1:])[0]
+    with pytest.raises(ValueError, match="follow_guide_share"):
+        DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
+            selection_radius=0.2, pruning_radius=0.1, follow_guide_share=0.5), shortcut_sampler=drive)
