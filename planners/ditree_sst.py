@@ -11,7 +11,8 @@ time-optimal; ``"length_m"`` minimises planar length). Three mechanisms improve 
   dearer than its witness's representative is not added; a cheaper one replaces it), and best-cost
   pruning (no node whose cost plus the straight-line time to the goal at the robot's top speed is
   not below the best solution's). At the switch the tree grown so far is thinned by the same
-  witness rule (:meth:`DiTreeSSTBackbone.switch_to_sst`); nodes are no longer retired for
+  witness rule (:meth:`DiTreeSSTBackbone.switch_to_sst`; with ``sst_restart`` every node but
+  the root is retired instead, and SST's tree grows afresh); nodes are no longer retired for
   dropped expansions after it.
 * **Uniform expansions** after the first solution: a ``uniform_share`` of the expansions use
   SST's Monte-Carlo propagation instead of the policy. The policy drives as fast as the expert it
@@ -116,6 +117,9 @@ class DiTreeSSTConfig(DiTreeConfig):
                                                    "than the path's; needs the map heuristic; "
                                                    "None: the robot's default (0 where it has "
                                                    "none)")
+    sst_restart: bool = param(False, "at the first solution, retire DiTree's tree (its nodes are "
+                                     "never selected again) and grow SST's from the root, with "
+                                     "the first solution's cost as the best-cost bound")
     inject: bool | None = param(None, "add each path the shortcuts or follows make to the tree, "
                                       "as a chain of nodes under SST's witness rule, so the tree "
                                       "grows from the best path's states and not only from its "
@@ -218,6 +222,10 @@ class DiTreeSSTBackbone(SSTBackbone):
         tree = self.tree
         ids = np.flatnonzero(tree.alive[:tree.count])
         ids = np.array([i for i in ids if self.nn.alive(int(i))], dtype=np.intp)
+        if self.cfg.sst_restart:
+            for i in ids[ids > 0]:
+                self.nn.remove(int(i))
+            ids = ids[ids == 0]
         ids = ids[np.argsort(tree.cost[ids], kind="stable")]
         self.witnesses = NearestNeighbors(self.nn.dim)
         self.rep = []

@@ -304,3 +304,26 @@ def test_guided_follows_aim_at_the_map_heuristics_subgoals(open_map):
     with pytest.raises(ValueError, match="follow_guide_share"):
         DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
             selection_radius=0.2, pruning_radius=0.1, follow_guide_share=0.5), shortcut_sampler=drive)
+
+
+def test_sst_restart_grows_a_new_tree_from_the_root(open_map):
+    """With ``sst_restart`` the switch retires every node but the root (none is selectable
+    afterwards), and the search still improves on the first path and returns exact paths."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    tree = Tree(open_map.start, open_map.action_dim)
+    backbone = DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
+        selection_radius=0.2, pruning_radius=0.1, sst_restart=True), shortcut_sampler=None)
+    backbone.reset(open_map, tree)
+    edge = open_map.propagate(open_map.start[None], np.tile([1.0, 0.0], (16, 1))[None])[0]
+    for k in range(3):  # a chain of three nodes grown before the switch
+        backbone.insert(k, np.tile([1.0, 0.0], (16, 1)), edge[1:], 0.3, False)
+    assert [backbone.nn.alive(i) for i in range(4)] == [True] * 4
+    backbone.switch_to_sst()
+    assert [backbone.nn.alive(i) for i in range(4)] == [True, False, False, False]
+    assert backbone.rep == [0]
+    r = make_planner("ditree-sst", sst_restart=True).plan(open_map, 2.0, 0)
+    assert r.success
+    _check_path(open_map, r)
+    _check_history(r, 2.0)
