@@ -3,7 +3,7 @@
 The first solution comes exactly as in DiTree (the same tree rules, sampler and random draws, so
 the same path at the same time for the same seed); the search then keeps going until the budget
 ends, and the best path only gets cheaper. The cost is the path's duration (``cost="duration_s"``,
-time-optimal; ``"length_m"`` minimises planar length). Three mechanisms improve it:
+time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve it:
 
 * **SST's rules** (:class:`planners.sst.SSTBackbone`), from the first solution on
   (``sst_from_start`` applies them from the start): BestNear selection within
