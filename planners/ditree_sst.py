@@ -240,7 +240,8 @@ class DiTreeSSTBackbone(SSTBackbone):
             self.rep.append(int(i))
 
     def path_cost(self, states: np.ndarray, actions: np.ndarray) -> float:
-        """The cost of a whole path, by the tree's own :meth:`edge_cost`."""
+        """The cost of a path or of a stretch of one (``states[T+1]``, ``actions[T]``), by the
+        tree's own :meth:`edge_cost`."""
         return float(self.edge_cost(np.asarray(len(actions)), self.problem.path_length(states)))
 
     def improve(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
@@ -281,9 +282,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         for hi in list(range(step, T, step)) + [T]:
             edge = states[lo + 1:hi + 1]
             node = self.insert(parent, actions[lo:hi].copy(), edge.copy(),
-                               float(self.edge_cost(np.asarray(hi - lo),
-                                                    self.problem.path_length(states[lo:hi + 1]))),
-                               hi == T)
+                               self.path_cost(states[lo:hi + 1], actions[lo:hi]), hi == T)
             if node >= 0:
                 self.shortcut_stats["nodes_injected"] += 1
                 parent, lo = node, hi
@@ -416,6 +415,7 @@ class DiTreeSSTBackbone(SSTBackbone):
             bad = ~problem.is_valid(traj[:, 1:])
             goal = problem.goal_reached(traj[:, 1:])
             ends = problem.robot.position(traj[:, -1])
+            ends_to_go = self.guide.cost_to_go(ends) if guided else None
             for r, k in enumerate(rows):
                 fb = int(np.argmax(bad[r])) if bad[r].any() else E
                 fg = int(np.argmax(goal[r])) if goal[r].any() else E
@@ -429,9 +429,9 @@ class DiTreeSSTBackbone(SSTBackbone):
                 taken[k] += E
                 chunks[k].append(edges.actions[r])
                 if guided:
-                    nearer = self.guide.cost_to_go(ends[r][None])[0]
-                    alive[k] = fb == E and nearer < to_go[k] and start_i[k] + taken[k] < best_steps
-                    to_go[k] = nearer
+                    alive[k] = (fb == E and ends_to_go[r] < to_go[k]
+                                and start_i[k] + taken[k] < best_steps)
+                    to_go[k] = ends_to_go[r]
                     continue
                 here = arc[reached[k]]   # the path points from here to 3 lookaheads on (arc is sorted)
                 window = np.arange(np.searchsorted(arc, here, "left"),
