@@ -1,8 +1,9 @@
 /* The compiled kernels behind ditree_envs.kernels: the exact disc-against-grid collision test
  * (ditree_envs/collision.py has its definition and numpy reference), the car's explicit-Euler
  * rollout (ditree_envs/car/dynamics.py: `derivatives` is the model, `propagate_numpy` the
- * reference), the point mass's rollout (ditree_envs/point/robot.py) and the static KD-tree of
- * planners/nn.py (scipy's cKDTree where these kernels are not built).
+ * reference), the point mass's rollout (ditree_envs/point/robot.py), the static KD-tree of
+ * planners/nn.py (scipy's cKDTree where these kernels are not built) and the grid Dijkstra of
+ * planners/guide.py (scipy's csgraph where they are not).
  *
  * Built by `pip install` (setup.py, an optional extension); without a C compiler the numba
  * versions in ditree_envs/_numba_kernels.py run instead, with the same results. Arrays arrive as
@@ -578,6 +579,120 @@ static PyObject *py_kd_within(PyObject *self, PyObject *args)
     return PyLong_FromSsize_t(count);
 }
 
+/* ---- shortest paths on a grid (planners/guide.py) ------------------------------------------- */
+
+typedef struct {
+    double d;
+    Py_ssize_t v;
+} heap_item;
+
+static void heap_push(heap_item *h, Py_ssize_t *n, double d, Py_ssize_t v)
+{
+    Py_ssize_t i = (*n)++;
+    while (i > 0) {
+        Py_ssize_t p = (i - 1) / 2;
+        if (h[p].d <= d)
+            break;
+        h[i] = h[p];
+        i = p;
+    }
+    h[i].d = d;
+    h[i].v = v;
+}
+
+static heap_item heap_pop(heap_item *h, Py_ssize_t *n)
+{
+    heap_item top = h[0], last = h[--(*n)];
+    Py_ssize_t i = 0;
+    for (;;) {
+        Py_ssize_t c = 2 * i + 1;
+        if (c >= *n)
+            break;
+        if (c + 1 < *n && h[c + 1].d < h[c].d)
+            c++;
+        if (last.d <= h[c].d)
+            break;
+        h[i] = h[c];
+        i = c;
+    }
+    if (*n > 0)
+        h[i] = last;
+    return top;
+}
+
+/* grid_dijkstra(free[H*W] uint8, H, W, res, source, dist[H*W] double, pred[H*W] intp): Dijkstra
+ * from `source` over the 8-connected free points of an H x W grid (a step of (dr, dc) costs
+ * hypot(dr, dc) * res; a diagonal step needs both points beside it free). Unreached points get
+ * dist inf and pred -1, as does the source's pred. */
+static PyObject *py_grid_dijkstra(PyObject *self, PyObject *args)
+{
+    Py_buffer fb, db, pb;
+    Py_ssize_t H, W, src;
+    double res;
+    if (!PyArg_ParseTuple(args, "y*nndnw*w*", &fb, &H, &W, &res, &src, &db, &pb))
+        return NULL;
+    Py_buffer *bufs[] = {&fb, &db, &pb};
+    Py_ssize_t n = H * W;
+    if (H <= 0 || W <= 0 || src < 0 || src >= n) {
+        PyErr_SetString(PyExc_ValueError, "grid_dijkstra: H and W must be positive and the source on the grid");
+        release(bufs, 3);
+        return NULL;
+    }
+    if (!need(&fb, n, "free") || !need(&db, n * (Py_ssize_t)sizeof(double), "dist") ||
+        !need(&pb, n * (Py_ssize_t)sizeof(Py_ssize_t), "pred")) {
+        release(bufs, 3);
+        return NULL;
+    }
+    const uint8_t *free_ = (const uint8_t *)fb.buf;
+    double *dist = (double *)db.buf;
+    Py_ssize_t *pred = (Py_ssize_t *)pb.buf;
+    heap_item *heap = (heap_item *)PyMem_Malloc((size_t)(8 * n + 1) * sizeof(heap_item));
+    uint8_t *done = (uint8_t *)PyMem_Calloc((size_t)n, 1);
+    if (heap == NULL || done == NULL) {
+        PyMem_Free(heap);
+        PyMem_Free(done);
+        release(bufs, 3);
+        return PyErr_NoMemory();
+    }
+    static const int dr[8] = {-1, -1, -1, 0, 0, 1, 1, 1}, dc[8] = {-1, 0, 1, -1, 1, -1, 0, 1};
+    const double diag = hypot(1.0, 1.0) * res, straight = res;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        dist[i] = INFINITY;
+        pred[i] = -1;
+    }
+    Py_ssize_t size = 0;
+    dist[src] = 0.0;
+    heap_push(heap, &size, 0.0, src);
+    while (size > 0) {
+        heap_item it = heap_pop(heap, &size);
+        Py_ssize_t a = it.v;
+        if (done[a])
+            continue;
+        done[a] = 1;
+        Py_ssize_t r = a / W, c = a % W;
+        for (int k = 0; k < 8; k++) {
+            Py_ssize_t rr = r + dr[k], cc = c + dc[k];
+            if (rr < 0 || rr >= H || cc < 0 || cc >= W)
+                continue;
+            Py_ssize_t b = rr * W + cc;
+            if (done[b] || !free_[a] || !free_[b])
+                continue;
+            if (dr[k] && dc[k] && !(free_[rr * W + c] && free_[r * W + cc]))
+                continue;
+            double nd = it.d + (dr[k] && dc[k] ? diag : straight);
+            if (nd < dist[b]) {
+                dist[b] = nd;
+                pred[b] = a;
+                heap_push(heap, &size, nd, b);
+            }
+        }
+    }
+    PyMem_Free(heap);
+    PyMem_Free(done);
+    release(bufs, 3);
+    Py_RETURN_NONE;
+}
+
 /* ---- module --------------------------------------------------------------------------------- */
 
 static PyMethodDef methods[] = {
@@ -594,6 +709,8 @@ static PyMethodDef methods[] = {
      "kd_nearest(points, n, d, depth, split_dim, split_val, live, queries, K, out_row, out_dist)"},
     {"kd_within", py_kd_within, METH_VARARGS,
      "kd_within(points, n, d, depth, split_dim, split_val, live, query, r, out) -> count"},
+    {"grid_dijkstra", py_grid_dijkstra, METH_VARARGS,
+     "grid_dijkstra(free, H, W, res, source, dist, pred)"},
     {NULL, NULL, 0, NULL},
 };
 

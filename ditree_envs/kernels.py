@@ -80,6 +80,9 @@ point_propagate = _impl.point_propagate
 kd_build = getattr(_impl, "kd_build", None)
 kd_nearest = getattr(_impl, "kd_nearest", None)
 kd_within = getattr(_impl, "kd_within", None)
+#: ``grid_dijkstra(free[H*W] uint8, H, W, res, source, dist[H*W], pred[H*W] intp)``: shortest
+#: 8-connected paths on a grid from ``source`` (C only: with numba, planners/guide.py uses scipy).
+grid_dijkstra = getattr(_impl, "grid_dijkstra", None)
 
 
 def load(choice: str):

@@ -38,6 +38,44 @@ def footprint_radius(robot) -> float:
     return float(min(radii)) if radii else 0.0
 
 
+def grid_shortest_paths(free: np.ndarray, res: float, source: int) -> tuple[np.ndarray, np.ndarray]:
+    """Dijkstra from grid point ``source`` (a flat index) over the 8-connected points of the
+    ``free[H, W]`` mask, a step of ``(dr, dc)`` costing ``hypot(dr, dc) * res`` and a diagonal
+    step needing both points beside it free: per point, the distance (``inf`` where unreached)
+    and the predecessor on a shortest path (negative at the source and where unreached).
+
+    The compiled kernel runs where it is built (about a millisecond on the ant's largest maps);
+    scipy's csgraph otherwise, imported here and not with the module, because its import
+    (0.1-0.3 s) would land in the planning time of every guided search in a fresh process."""
+    from ditree_envs import kernels
+
+    H, W = free.shape
+    if kernels.grid_dijkstra is not None:
+        dist = np.empty(H * W)
+        pred = np.empty(H * W, dtype=np.intp)
+        kernels.grid_dijkstra(np.ascontiguousarray(free, dtype=np.uint8).ravel(), H, W, float(res),
+                              int(source), dist, pred)
+        return dist, pred
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    flat = free.ravel()
+    idx = np.arange(H * W).reshape(H, W)
+    src, dst, w = [], [], []
+    for dr, dc in _STEPS:
+        a = idx[max(0, -dr):H - max(0, dr), max(0, -dc):W - max(0, dc)].ravel()
+        b = a + dr * W + dc
+        ok = flat[a] & flat[b]
+        if dr and dc:
+            ok &= flat[a + dr * W] & flat[a + dc]
+        src.append(a[ok])
+        dst.append(b[ok])
+        w.append(np.full(int(ok.sum()), np.hypot(dr, dc) * res))
+    n = H * W
+    graph = csr_matrix((np.concatenate(w), (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
+    return dijkstra(graph, directed=False, indices=int(source), return_predecessors=True)
+
+
 class GeodesicGuide:
     """Shortest-path distances to ``goal`` on a grid over ``maze`` (see the module docstring).
 
@@ -70,30 +108,11 @@ class GeodesicGuide:
         r = min(float(radius), 0.999 * maze.cell_size / 2)
         free = ~DiscChecker(maze, max(r, 0.0)).collides(self.xy[:, 0], self.xy[:, 1])
         self.free = free
-        # 8-connected graph over the free points; a diagonal step needs both side points free
-        idx = np.arange(H * W).reshape(H, W)
-        src, dst, w = [], [], []
-        for dr, dc in _STEPS:
-            a = idx[max(0, -dr):H - max(0, dr), max(0, -dc):W - max(0, dc)].ravel()
-            b = a + dr * W + dc
-            ok = free[a] & free[b]
-            if dr and dc:
-                ok &= free[a + dr * W] & free[a + dc]
-            src.append(a[ok])
-            dst.append(b[ok])
-            w.append(np.full(int(ok.sum()), np.hypot(dr, dc) * self.res))
-        # imported here, not with the module: the tree imports this module, and scipy.sparse (0.1-0.3 s)
-        # is then in the cold start of every trial, guided or not; a guided search pays it once
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import dijkstra
-
-        n = H * W
-        graph = csr_matrix((np.concatenate(w), (np.concatenate(src), np.concatenate(dst))), shape=(n, n))
         candidates = np.flatnonzero(free)
         if len(candidates) == 0:
             raise ValueError(f"no grid point of map {maze.name!r} has room for a {r:.3g} m disc")
         self.goal_point = int(candidates[np.argmin(((self.xy[candidates] - goal) ** 2).sum(axis=1))])
-        dist, pred = dijkstra(graph, directed=False, indices=self.goal_point, return_predecessors=True)
+        dist, pred = grid_shortest_paths(free.reshape(H, W), self.res, self.goal_point)
         self.dist = dist + float(np.hypot(*(self.xy[self.goal_point] - goal)))
         self.dist[~free] = np.inf
         self.pred = np.where(pred < 0, np.arange(H * W), pred)  # the goal point (and the unreached) stay

@@ -76,6 +76,39 @@ def test_the_footprint_closes_passages_it_does_not_fit():
         GeodesicGuide(maze, [np.nan, 0.0])
 
 
+def test_the_compiled_dijkstra_gives_scipys_distances(monkeypatch):
+    """The C kernel's grid Dijkstra and scipy's csgraph (the fallback where the kernels are not
+    built) give the same distances, the same reached points, and predecessors that lie on a
+    shortest path, on random grids with walls; the guide is the same either way."""
+    from ditree_envs import kernels
+    from planners.guide import grid_shortest_paths
+
+    if kernels.grid_dijkstra is None:
+        pytest.skip("the C kernels are not built")
+    rng = np.random.default_rng(3)
+    for H, W in [(1, 1), (1, 7), (9, 5), (30, 41)]:
+        free = rng.random((H, W)) > 0.3
+        src = int(rng.choice(np.flatnonzero(free.ravel()))) if free.any() else 0
+        free.ravel()[src] = True
+        dist, pred = grid_shortest_paths(free, 0.25, src)
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "grid_dijkstra", None)
+            ref, _ = grid_shortest_paths(free, 0.25, src)
+        reached = np.isfinite(ref)
+        assert (np.isfinite(dist) == reached).all() and dist[src] == 0.0 and pred[src] < 0
+        np.testing.assert_allclose(dist[reached], ref[reached], rtol=1e-12, atol=0)
+        for v in np.flatnonzero(reached & (np.arange(H * W) != src)):
+            (r, c), (pr, pc) = divmod(int(v), W), divmod(int(pred[v]), W)
+            assert max(abs(r - pr), abs(c - pc)) == 1
+            assert dist[v] == pytest.approx(dist[pred[v]] + 0.25 * np.hypot(r - pr, c - pc), rel=1e-12)
+        assert (pred[~reached] < 0).all()
+    maze, g = _guide(U, (3, 1))
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "grid_dijkstra", None)
+        h = GeodesicGuide(maze, maze.cell_to_world((3, 1)), 0.1)
+    np.testing.assert_array_equal(g.dist, h.dist)
+
+
 def _u_problem() -> PlanningProblem:
     maze = Maze.load(U, name="u")
     return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((1, 1)), 0.0),
