@@ -38,6 +38,10 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
 * **Guided follows** (``follow_guide_share`` of the follow batches; the ant's default 0.5): the
   rows aim at the map heuristic's subgoals, along the maze's shortest route, instead of along
   the path, which is how a path leaves the route its first solution took.
+* **A share that follows the pay-off** (``shortcut_patience``; off by default, not yet measured):
+  the shortcut pass's time is a ledger (:class:`TimeShare`); after that many batches in a row
+  that keep nothing its share halves, and a kept path or a cheaper path from the tree restores
+  it, so a locally tight path hands its time back to the tree.
 * ``anytime=False`` stops at the first solution (then ditree-sst is DiTree on SST's tree rules).
 
 Every improvement is recorded in ``PlanResult.cost_history`` (``[t, cost]``); ``extra`` counts the
@@ -128,6 +132,10 @@ class DiTreeSSTConfig(DiTreeConfig):
                                       "it did not pay, docs/anytime.md)")
     inject_steps: int = param(0, "env steps between the injected nodes; 0: edge_steps / 8 (the "
                                  "shortest Monte-Carlo edge)")
+    shortcut_patience: int = param(0, "shortcut or follow batches in a row that keep no path "
+                                      "before the shortcut share halves (to no less than "
+                                      "1/16 of shortcut_share); a kept path, or a cheaper one "
+                                      "from the tree, restores it; 0: a fixed share")
 
     RANGES: ClassVar[Ranges] = {**DiTreeConfig.RANGES, "selection_radius": (0.0, None),
                                 "pruning_radius": (0.0, None), "shortcut_share": (0.0, 1.0),
@@ -136,7 +144,7 @@ class DiTreeSSTConfig(DiTreeConfig):
                                 "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None),
                                 "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None),
                                 "follow_guide_share": (0.0, 1.0),
-                                "inject_steps": (0, None)}
+                                "inject_steps": (0, None), "shortcut_patience": (0, None)}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -158,6 +166,43 @@ def check_guided_follows(cfg: DiTreeSSTConfig) -> None:
     if cfg.follow_guide_share and not (cfg.guide_lookahead_m or 0) > 0:
         raise ValueError(f"follow_guide_share={cfg.follow_guide_share} needs the map heuristic's "
                          "subgoals: set guide_lookahead_m > 0 (or follow_guide_share=0)")
+
+
+class TimeShare:
+    """The share of the improving phase's time one pass may take, kept as a ledger: the time it
+    may have spent grows by ``share`` times the time that passes, and it runs while what it has
+    spent is within that. With ``patience`` > 0 the share halves (to no less than ``floor`` times
+    its start) after that many runs in a row that kept nothing, and returns to its start at
+    :meth:`restore`: shortcuts pay after a new path and stop paying once it is locally tight,
+    when the tree should have the time."""
+
+    def __init__(self, share: float, patience: int = 0, floor: float = 1 / 16):
+        self.start_share, self.share = float(share), float(share)
+        self.patience, self.min_share = int(patience), float(share) * floor
+        self.allowed = self.spent = 0.0
+        self.misses = self.halvings = 0
+        self._last: float | None = None
+
+    def may_run(self, now: float) -> bool:
+        """Whether the pass may run at elapsed time ``now`` (the first call starts the clock)."""
+        if self._last is not None:
+            self.allowed += self.share * (now - self._last)
+        self._last = now
+        return self.spent <= self.allowed
+
+    def ran(self, seconds: float, kept: bool) -> None:
+        """Book one run: its time, and whether it kept a path."""
+        self.spent += seconds
+        if kept:
+            self.restore()
+            return
+        self.misses += 1
+        if self.patience and self.misses >= self.patience and self.share > self.min_share:
+            self.share, self.misses = max(self.share / 2, self.min_share), 0
+            self.halvings += 1
+
+    def restore(self) -> None:
+        self.share, self.misses = self.start_share, 0
 
 
 class DiTreeSSTBackbone(SSTBackbone):
@@ -186,11 +231,11 @@ class DiTreeSSTBackbone(SSTBackbone):
         if self.cfg.sst_from_start:
             self.switch_to_sst()
         self._path_of: np.ndarray | None = None   # the actions whose states self._path holds
-        self._improving_since: float | None = None
-        self._shortcut_s = 0.0
+        self.time_share = TimeShare(self.cfg.shortcut_share, self.cfg.shortcut_patience)
+        self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
                                "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
-                               "nodes_injected": 0}
+                               "nodes_injected": 0, "share_halvings": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -250,12 +295,13 @@ class DiTreeSSTBackbone(SSTBackbone):
             self.switch_to_sst()
         if self.shortcut_sampler is None or len(actions) < 2:
             return None
-        now = deadline.elapsed()
-        if self._improving_since is None:
-            self._improving_since = now
-        if self._shortcut_s > self.cfg.shortcut_share * (now - self._improving_since):
+        ledger = self.time_share
+        if cost < self._seen_cost and np.isfinite(self._seen_cost):
+            ledger.restore()   # the tree found a cheaper path: shortcuts have a new one to work on
+        self._seen_cost = cost
+        if not ledger.may_run(deadline.elapsed()):
             return None
-        t0 = time.perf_counter()
+        t0, better = time.perf_counter(), None
         try:
             share = self.cfg.follow_share   # never None here: with_fallbacks
             if share > 0 and (share >= 1 or rng.random() < share):  # no draw when never or always
@@ -268,7 +314,10 @@ class DiTreeSSTBackbone(SSTBackbone):
                 self._inject(*better)
             return better
         finally:
-            self._shortcut_s += time.perf_counter() - t0
+            ledger.ran(time.perf_counter() - t0, better is not None)
+            self.shortcut_stats["share_halvings"] = ledger.halvings
+            if better is not None:
+                self._seen_cost = better[1]
 
     def _inject(self, actions: np.ndarray, cost: float) -> None:
         """Add the path of ``actions`` (whose states :meth:`_accept` left in ``self._path``) to

@@ -327,3 +327,46 @@ def test_sst_restart_grows_a_new_tree_from_the_root(open_map):
     assert r.success
     _check_path(open_map, r)
     _check_history(r, 2.0)
+
+
+def test_time_share_is_a_ledger_that_halves_after_misses_and_restores():
+    """The shortcut pass's time ledger: with a fixed share it runs while its time is within the
+    share of the time passed; with ``patience`` the share halves after that many fruitless runs
+    in a row, never below 1/16 of its start, and a kept path brings the start share back."""
+    from planners.ditree_sst import TimeShare
+
+    fixed = TimeShare(0.25)
+    assert fixed.may_run(10.0)             # the first call starts the clock
+    fixed.ran(1.0, kept=False)
+    assert not fixed.may_run(12.0)          # 1 s spent of 0.25 * 2 s allowed
+    assert fixed.may_run(14.0)              # 1 s of 1 s
+    for _ in range(50):
+        fixed.ran(0.0, kept=False)
+    assert fixed.share == 0.25 and fixed.halvings == 0
+
+    ledger = TimeShare(0.4, patience=2)
+    ledger.may_run(0.0)
+    ledger.ran(0.1, kept=False)
+    assert ledger.share == 0.4
+    ledger.ran(0.1, kept=False)
+    assert ledger.share == pytest.approx(0.2) and ledger.halvings == 1
+    for _ in range(20):
+        ledger.ran(0.0, kept=False)
+    assert ledger.share == pytest.approx(0.4 / 16) and ledger.halvings == 4
+    ledger.ran(0.0, kept=True)
+    assert ledger.share == 0.4 and ledger.misses == 0
+    ledger.ran(0.0, kept=False)
+    ledger.restore()                        # the tree found a cheaper path
+    assert ledger.misses == 0
+
+
+def test_shortcut_patience_hands_time_back_to_the_tree(open_map):
+    """With a patience of one fruitless batch the share halves during the run (counted in
+    ``extra``), and the returned path is still exact and the history only falls."""
+    r = make_planner("ditree-sst", shortcut_patience=1, shortcut_share=0.5).plan(open_map, 2.0, 0)
+    assert r.success and r.extra["share_halvings"] >= 1
+    assert r.extra["shortcut_batches"] + r.extra["follow_batches"] > r.extra["share_halvings"]
+    _check_path(open_map, r)
+    _check_history(r, 2.0)
+    with pytest.raises(ValueError, match="shortcut_patience"):
+        make_planner("ditree-sst", shortcut_patience=-1)
