@@ -235,7 +235,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
                                "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
-                               "nodes_injected": 0, "share_halvings": 0}
+                               "nodes_injected": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -315,7 +315,6 @@ class DiTreeSSTBackbone(SSTBackbone):
             return better
         finally:
             ledger.ran(time.perf_counter() - t0, better is not None)
-            self.shortcut_stats["share_halvings"] = ledger.halvings
             if better is not None:
                 self._seen_cost = better[1]
 
@@ -523,5 +522,6 @@ class DiTreeSST(DiTree):
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         result = super().plan(problem, budget_s, seed)
-        result.extra.update(self._backbone(problem.robot.name).shortcut_stats)
+        backbone = self._backbone(problem.robot.name)
+        result.extra.update(backbone.shortcut_stats, share_halvings=backbone.time_share.halvings)
         return result
