@@ -121,6 +121,9 @@ class DiTreeSSTConfig(DiTreeConfig):
                                                    "than the path's; needs the map heuristic; "
                                                    "None: the robot's default (0 where it has "
                                                    "none)")
+    follow_guide_lookahead_m: float = param(0.0, "how far along the map heuristic's route a "
+                                                 "guided follow's subgoal lies [m]; 0: "
+                                                 "guide_lookahead_m (the tree's)")
     sst_restart: bool = param(False, "at the first solution, retire DiTree's tree (its nodes are "
                                      "never selected again) and grow SST's from the root, with "
                                      "the first solution's cost as the best-cost bound")
@@ -143,7 +146,7 @@ class DiTreeSSTConfig(DiTreeConfig):
                                 "shortcut_batch": (1, None), "shortcut_goal_share": (0.0, 1.0),
                                 "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None),
                                 "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None),
-                                "follow_guide_share": (0.0, 1.0),
+                                "follow_guide_share": (0.0, 1.0), "follow_guide_lookahead_m": (0.0, None),
                                 "inject_steps": (0, None), "shortcut_patience": (0, None)}
 
     def __post_init__(self) -> None:
@@ -453,7 +456,8 @@ class DiTreeSSTBackbone(SSTBackbone):
         while alive.any() and not deadline.expired():
             rows = np.flatnonzero(alive)
             if guided:
-                targets = self.guide.subgoal(problem.robot.position(state[rows]))
+                targets = self.guide.subgoal(problem.robot.position(state[rows]),
+                                             cfg.follow_guide_lookahead_m or None)
             else:
                 ahead = np.searchsorted(arc, arc[reached[rows]] + L)
                 targets = np.where((ahead > T)[:, None], problem.goal, xy_path[np.minimum(ahead, T)])

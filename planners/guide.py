@@ -118,6 +118,7 @@ class GeodesicGuide:
         self.pred = np.where(pred < 0, np.arange(H * W), pred)  # the goal point (and the unreached) stay
         self.lookahead_m = float(lookahead_m)
         self.ahead = self._ahead(self.lookahead_m)
+        self._aheads = {self.lookahead_m: self.ahead}   # per lookahead, built on first use
 
     def _ahead(self, lookahead_m: float) -> np.ndarray:
         """Per grid point, the first point on its path at least ``lookahead_m`` nearer the goal."""
@@ -155,15 +156,21 @@ class GeodesicGuide:
         xy = np.asarray(xy, dtype=np.float64)
         return self._nearest_points(xy)[1].reshape(xy.shape[:-1])
 
-    def subgoal(self, xy) -> np.ndarray:
-        """Per position ``xy[K, 2]``, the point ``lookahead_m`` along its shortest path (the goal
-        where the goal is closer than that, or where no path is known; always the goal when
-        ``lookahead_m`` is 0)."""
+    def subgoal(self, xy, lookahead_m: float | None = None) -> np.ndarray:
+        """Per position ``xy[K, 2]``, the point ``lookahead_m`` (None: the guide's own) along its
+        shortest path (the goal where the goal is closer than that, or where no path is known;
+        always the goal when the lookahead is 0)."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        if self.lookahead_m <= 0:
+        L = self.lookahead_m if lookahead_m is None else float(lookahead_m)
+        if not (np.isfinite(L) and L >= 0):
+            raise ValueError(f"lookahead_m must be a finite number >= 0, got {lookahead_m}")
+        if L <= 0:
             return np.tile(self.goal, (len(xy), 1))
+        if L not in self._aheads:
+            self._aheads[L] = self._ahead(L)
+        ahead = self._aheads[L]
         point, h = self._nearest_points(xy)
-        out = self.xy[self.ahead[point]].copy()
-        at_goal = ~np.isfinite(h) | (h <= self.lookahead_m) | (self.ahead[point] == self.goal_point)
+        out = self.xy[ahead[point]].copy()
+        at_goal = ~np.isfinite(h) | (h <= L) | (ahead[point] == self.goal_point)
         out[at_goal] = self.goal
         return out

@@ -65,6 +65,19 @@ def test_subgoals_lie_the_lookahead_along_the_path_in_free_space():
     np.testing.assert_array_equal(none.subgoal(starts), np.broadcast_to(none.goal, starts.shape))
 
 
+def test_a_subgoal_can_look_further_than_the_guides_own_lookahead():
+    maze, g = _guide(U, (3, 1), lookahead=2.0)
+    _, g5 = _guide(U, (3, 1), lookahead=5.0)
+    starts = maze.cell_to_world([(1, 1), (1, 3), (3, 5)])
+    np.testing.assert_array_equal(g.subgoal(starts, 5.0), g5.subgoal(starts))
+    np.testing.assert_array_equal(g.subgoal(starts), g.subgoal(starts, 2.0))  # its own is unchanged
+    far = starts[:2]   # more than 5 m from the goal: the further subgoal is about 3 m nearer it
+    assert (g.cost_to_go(g.subgoal(far, 5.0)) < g.cost_to_go(g.subgoal(far)) - 2.0).all()
+    np.testing.assert_array_equal(g.subgoal(starts, 0.0), np.broadcast_to(g.goal, starts.shape))
+    with pytest.raises(ValueError, match="lookahead_m"):
+        g.subgoal(starts, float("nan"))
+
+
 def test_the_footprint_closes_passages_it_does_not_fit():
     maze = Maze.load(U, cell_size=1.0, name="u")
     wide = GeodesicGuide(maze, maze.cell_to_world((3, 1)), 0.1)
