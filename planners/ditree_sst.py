@@ -38,6 +38,11 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
 * **Guided follows** (``follow_guide_share`` of the follow batches; the ant's default 0.5): the
   rows aim at the map heuristic's subgoals, along the maze's shortest route, instead of along
   the path, which is how a path leaves the route its first solution took.
+* **Perturbing the path's own actions** (``perturb_share`` of the shortcut batches; off by
+  default, being measured): copies of the best path with a random constant offset on a window
+  of its actions are re-simulated from the start, and the cheapest that reaches the goal sooner
+  and stays valid is kept (:meth:`DiTreeSSTBackbone._perturb`): a local search for the last
+  steps of a path that is tight for both the tree's and the policy's edges.
 * **A share that follows the pay-off** (``shortcut_patience``; off by default, not yet measured):
   the shortcut pass's time is a ledger (:class:`TimeShare`); after that many batches in a row
   that keep nothing its share halves, and a kept path or a cheaper path from the tree restores
@@ -135,6 +140,18 @@ class DiTreeSSTConfig(DiTreeConfig):
                                       "it did not pay, docs/anytime.md)")
     inject_steps: int = param(0, "env steps between the injected nodes; 0: edge_steps / 8 (the "
                                  "shortest Monte-Carlo edge)")
+    perturb_share: float | None = param(None, "share of the shortcut pass's batches that perturb "
+                                              "the best path's own actions instead: perturb_batch "
+                                              "copies, each with a constant random offset on a "
+                                              "window of at most perturb_window steps, re-simulated "
+                                              "from the start; the cheapest valid one that reaches "
+                                              "the goal sooner is kept (a local search that needs "
+                                              "neither the policy nor a rejoining state); None: "
+                                              "the robot's default (0 where it has none)")
+    perturb_batch: int = param(64, "perturbed copies of the path per perturbation batch")
+    perturb_sigma: float = param(0.05, "standard deviation of a perturbation's offset, as a "
+                                       "fraction of each action's range")
+    perturb_window: int = param(64, "the longest window of env steps a perturbation offsets")
     shortcut_patience: int = param(0, "shortcut or follow batches in a row that keep no path "
                                       "before the shortcut share halves (to no less than "
                                       "1/16 of shortcut_share); a kept path, or a cheaper one "
@@ -147,7 +164,9 @@ class DiTreeSSTConfig(DiTreeConfig):
                                 "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None),
                                 "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None),
                                 "follow_guide_share": (0.0, 1.0), "follow_guide_lookahead_m": (0.0, None),
-                                "inject_steps": (0, None), "shortcut_patience": (0, None)}
+                                "inject_steps": (0, None), "shortcut_patience": (0, None),
+                                "perturb_share": (0.0, 1.0), "perturb_batch": (1, None),
+                                "perturb_sigma": (0.0, None), "perturb_window": (1, None)}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -156,7 +175,7 @@ class DiTreeSSTConfig(DiTreeConfig):
 
 #: The values of the per-robot shares for a robot whose registry entry has none.
 FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
-             "follow_guide_share": 0.0}
+             "follow_guide_share": 0.0, "perturb_share": 0.0}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
@@ -238,7 +257,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
                                "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
-                               "nodes_injected": 0}
+                               "nodes_injected": 0, "perturb_batches": 0, "perturbs_kept": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -306,8 +325,10 @@ class DiTreeSSTBackbone(SSTBackbone):
             return None
         t0, better = time.perf_counter(), None
         try:
-            share = self.cfg.follow_share   # never None here: with_fallbacks
-            if share > 0 and (share >= 1 or rng.random() < share):  # no draw when never or always
+            share, p = self.cfg.follow_share, self.cfg.perturb_share  # never None: with_fallbacks
+            if p > 0 and (p >= 1 or rng.random() < p):   # no draw when never or always
+                better = self._perturb(actions, cost, rng)
+            elif share > 0 and (share >= 1 or rng.random() < share):
                 g = self.cfg.follow_guide_share
                 guided = g > 0 and (g >= 1 or rng.random() < g)
                 better = self._follow(actions, cost, rng, deadline, guided)
@@ -402,6 +423,35 @@ class DiTreeSSTBackbone(SSTBackbone):
             if better is not None:
                 return better
         return None
+
+    def _perturb(self, actions: np.ndarray, cost: float, rng: np.random.Generator):
+        """One batch of perturbed copies of the best path's actions (a constant offset of
+        ``perturb_sigma`` times each action's range, drawn per copy, on a random window of at
+        most ``perturb_window`` steps), all re-simulated from the start in one call; the cheapest
+        that stays valid until it reaches the goal, after :meth:`_accept`, or None. A converged
+        path is locally tight for the tree's and the policy's edges; a small change of its own
+        actions can still arrive a few steps sooner."""
+        problem, cfg = self.problem, self.cfg
+        T, K = len(actions), cfg.perturb_batch
+        lo, hi = problem.action_low, problem.action_high
+        first = rng.integers(0, T, K)
+        width = rng.integers(1, cfg.perturb_window + 1, K)
+        steps = np.arange(T)
+        window = (steps >= first[:, None]) & (steps < (first + width)[:, None])          # [K, T]
+        offset = rng.normal(0.0, cfg.perturb_sigma, (K, len(lo))) * (hi - lo)
+        new = np.clip(actions[None] + window[..., None] * offset[:, None], lo, hi)      # [K, T, m]
+        states = problem.propagate(np.repeat(problem.start[None], K, axis=0), new)[:, 1:]
+        self.shortcut_stats["perturb_batches"] += 1
+        goal, bad = problem.goal_reached(states), ~problem.is_valid(states)
+        fg = np.where(goal.any(axis=1), np.argmax(goal, axis=1), T)
+        fb = np.where(bad.any(axis=1), np.argmax(bad, axis=1), T)
+        rows = np.flatnonzero((fg < fb) & (fg + 1 < T))    # valid up to a goal state, sooner
+        if not len(rows):
+            return None
+        costs = [self.path_cost(np.concatenate([problem.start[None], states[k, :fg[k] + 1]]),
+                                new[k, :fg[k] + 1]) for k in rows]
+        k = int(rows[int(np.argmin(costs))])
+        return self._accept(new[k, :fg[k] + 1], cost, "perturbs_kept")
 
     def _accept(self, new: np.ndarray, cost: float, counter: str):
         """``new`` actions re-simulated from the start, cut at their first goal state: ``(actions,

@@ -370,3 +370,36 @@ def test_shortcut_patience_hands_time_back_to_the_tree(open_map):
     _check_history(r, 2.0)
     with pytest.raises(ValueError, match="shortcut_patience"):
         make_planner("ditree-sst", shortcut_patience=-1)
+
+
+def test_perturbing_the_paths_own_actions_finds_a_sooner_valid_path(open_map):
+    """``perturb_share=1``: every batch offsets windows of the best path's actions and keeps the
+    cheapest copy that reaches the goal sooner and stays valid, re-simulated from the start; DiTree's
+    first path gets cheaper, and the stats count the batches."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("ditree").plan(open_map, 5.0, 0)
+    assert solution.success
+    cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, perturb_share=1.0,
+                          perturb_batch=64, shortcut_share=1.0, inject=False)
+    backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=_Replay(solution.actions, 16))
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    actions, cost = solution.actions, len(solution.actions) * open_map.dt
+    rng, deadline = np.random.default_rng(0), Deadline(10.0)
+    for _ in range(30):
+        out = backbone.improve(actions, cost, rng, deadline)
+        if out is not None:
+            assert out[1] < cost
+            actions, cost = out
+    stats = backbone.shortcut_stats
+    assert stats["perturb_batches"] == 30 and stats["shortcut_batches"] == stats["follow_batches"] == 0
+    assert stats["perturbs_kept"] >= 1 and cost < len(solution.actions) * open_map.dt
+    replay = open_map.propagate(open_map.start[None], actions[None])[0]
+    assert open_map.is_valid(replay).all() and open_map.goal_reached(replay[-1:])[0]
+    assert not open_map.goal_reached(replay[:-1]).any()      # cut at its first goal state
+    assert cost == pytest.approx(len(actions) * open_map.dt)
+    lo, hi = open_map.action_low, open_map.action_high
+    assert ((actions >= lo) & (actions <= hi)).all()
+    with pytest.raises(ValueError, match="perturb_share"):
+        DiTreeSSTConfig(perturb_share=1.5)
