@@ -42,7 +42,9 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   default, being measured): copies of the best path with a random constant offset on a window
   of its actions are re-simulated from the start, and the cheapest that reaches the goal sooner
   and stays valid is kept (:meth:`DiTreeSSTBackbone._perturb`): a local search for the last
-  steps of a path that is tight for both the tree's and the policy's edges.
+  steps of a path that is tight for both the tree's and the policy's edges. With
+  ``perturb_patience`` it only starts after that many batches in a row kept nothing, and stops
+  again at the next improvement.
 * **A share that follows the pay-off** (``shortcut_patience``; off by default, not yet measured):
   the shortcut pass's time is a ledger (:class:`TimeShare`); after that many batches in a row
   that keep nothing its share halves, and a kept path or a cheaper path from the tree restores
@@ -148,6 +150,11 @@ class DiTreeSSTConfig(DiTreeConfig):
                                               "the goal sooner is kept (a local search that needs "
                                               "neither the policy nor a rejoining state); None: "
                                               "the robot's default (0 where it has none)")
+    perturb_patience: int = param(0, "perturbation batches only after this many shortcut, "
+                                     "follow or perturbation batches in a row that kept no path "
+                                     "(until one keeps a path): the policy's batches first after "
+                                     "every improvement, the local search once they stop paying; "
+                                     "0: perturb_share of the batches at any time")
     perturb_batch: int = param(64, "perturbed copies of the path per perturbation batch")
     perturb_sigma: float = param(0.05, "standard deviation of a perturbation's offset, as a "
                                        "fraction of each action's range")
@@ -166,6 +173,7 @@ class DiTreeSSTConfig(DiTreeConfig):
                                 "follow_guide_share": (0.0, 1.0), "follow_guide_lookahead_m": (0.0, None),
                                 "inject_steps": (0, None), "shortcut_patience": (0, None),
                                 "perturb_share": (0.0, 1.0), "perturb_batch": (1, None),
+                                "perturb_patience": (0, None),
                                 "perturb_sigma": (0.0, None), "perturb_window": (1, None)}
 
     def __post_init__(self) -> None:
@@ -326,6 +334,8 @@ class DiTreeSSTBackbone(SSTBackbone):
         t0, better = time.perf_counter(), None
         try:
             share, p = self.cfg.follow_share, self.cfg.perturb_share  # never None: with_fallbacks
+            if ledger.misses < self.cfg.perturb_patience:
+                p = 0.0   # the policy's batches have not stopped paying yet
             if p > 0 and (p >= 1 or rng.random() < p):   # no draw when never or always
                 better = self._perturb(actions, cost, rng)
             elif share > 0 and (share >= 1 or rng.random() < share):

@@ -403,3 +403,28 @@ def test_perturbing_the_paths_own_actions_finds_a_sooner_valid_path(open_map):
     assert ((actions >= lo) & (actions <= hi)).all()
     with pytest.raises(ValueError, match="perturb_share"):
         DiTreeSSTConfig(perturb_share=1.5)
+
+
+def test_perturbations_wait_until_the_policys_batches_stop_paying(open_map):
+    """``perturb_patience=N``: a batch is the policy's while fewer than N batches in a row have
+    kept nothing, and a perturbation (``perturb_share=1``) once N have."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("ditree").plan(open_map, 5.0, 0)
+    cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, perturb_share=1.0,
+                          perturb_patience=3, shortcut_share=1.0, inject=False)
+    swerve = np.tile(open_map.action_high * np.array([0.0, 1.0]), (16, 1))  # full steering rate
+    backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=_Replay(swerve, 16))
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    actions, cost = solution.actions, len(solution.actions) * open_map.dt
+    rng, deadline = np.random.default_rng(0), Deadline(10.0)
+    seen = []
+    for _ in range(12):
+        misses, before = backbone.time_share.misses, backbone.shortcut_stats["perturb_batches"]
+        out = backbone.improve(actions, cost, rng, deadline)
+        seen.append((misses, backbone.shortcut_stats["perturb_batches"] > before))
+        if out is not None:
+            actions, cost = out
+    assert all(perturbed == (misses >= 3) for misses, perturbed in seen), seen
+    assert seen[0] == (0, False) and any(perturbed for _, perturbed in seen), seen
