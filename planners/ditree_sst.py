@@ -37,15 +37,19 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   from its own, dearer branches (off by default: it did not pay on validation).
 * **Guided follows** (``follow_guide_share`` of the follow batches; the ant's default 0.5): the
   rows aim at the map heuristic's subgoals, along the maze's shortest route, instead of along
-  the path, which is how a path leaves the route its first solution took.
+  the path, which is how a path leaves the route its first solution took. With
+  ``follow_waste_share`` that share of each batch's rows starts where the path is slow against
+  the map heuristic (it takes more steps per metre of the shortest route over the next
+  ``follow_lookahead_m`` than on average), not at uniformly drawn path states.
 * **Perturbing the path's own actions** (``perturb_share`` of the shortcut batches; off by
-  default, being measured): copies of the best path with a random constant offset on a window
+  default: on the car's validation mazes it stayed within the noise, docs/anytime.md): copies of the best path with a random constant offset on a window
   of its actions are re-simulated from the start, and the cheapest that reaches the goal sooner
   and stays valid is kept (:meth:`DiTreeSSTBackbone._perturb`): a local search for the last
   steps of a path that is tight for both the tree's and the policy's edges. With
   ``perturb_patience`` it only starts after that many batches in a row kept nothing, and stops
   again at the next improvement.
-* **A share that follows the pay-off** (``shortcut_patience``; off by default, not yet measured):
+* **A share that follows the pay-off** (``shortcut_patience``; off by default: it did not pay
+  on the car's validation mazes):
   the shortcut pass's time is a ledger (:class:`TimeShare`); after that many batches in a row
   that keep nothing its share halves, and a kept path or a cheaper path from the tree restores
   it, so a locally tight path hands its time back to the tree.
@@ -131,6 +135,13 @@ class DiTreeSSTConfig(DiTreeConfig):
     follow_guide_lookahead_m: float = param(0.0, "how far along the map heuristic's route a "
                                                  "guided follow's subgoal lies [m]; 0: "
                                                  "guide_lookahead_m (the tree's)")
+    follow_waste_share: float = param(0.0, "share of each follow batch's rows that start where "
+                                           "the path wastes time against the map heuristic: at "
+                                           "path states drawn in proportion to how many more "
+                                           "steps than the path's average pace it takes for "
+                                           "the shortest-route progress of its next "
+                                           "follow_lookahead_m (needs guide_lookahead_m or "
+                                           "guide_pool); the rest start at uniform path states")
     sst_restart: bool = param(False, "at the first solution, retire DiTree's tree (its nodes are "
                                      "never selected again) and grow SST's from the root, with "
                                      "the first solution's cost as the best-cost bound")
@@ -171,6 +182,7 @@ class DiTreeSSTConfig(DiTreeConfig):
                                 "shortcut_tol_m": (0.0, None), "shortcut_tol": (0.0, None),
                                 "follow_share": (0.0, 1.0), "follow_lookahead_m": (0.0, None),
                                 "follow_guide_share": (0.0, 1.0), "follow_guide_lookahead_m": (0.0, None),
+                                "follow_waste_share": (0.0, 1.0),
                                 "inject_steps": (0, None), "shortcut_patience": (0, None),
                                 "perturb_share": (0.0, 1.0), "perturb_batch": (1, None),
                                 "perturb_patience": (0, None),
@@ -192,10 +204,16 @@ def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
 
 
 def check_guided_follows(cfg: DiTreeSSTConfig) -> None:
-    """Guided follows aim at the map heuristic's subgoals: they need ``guide_lookahead_m``."""
+    """Guided follows aim at the map heuristic's subgoals (they need ``guide_lookahead_m``), and
+    waste-drawn follow starts measure the path against its cost-to-go (they need the heuristic:
+    ``guide_lookahead_m`` or ``guide_pool``)."""
     if cfg.follow_guide_share and not (cfg.guide_lookahead_m or 0) > 0:
         raise ValueError(f"follow_guide_share={cfg.follow_guide_share} needs the map heuristic's "
                          "subgoals: set guide_lookahead_m > 0 (or follow_guide_share=0)")
+    if cfg.follow_waste_share and not ((cfg.guide_lookahead_m or 0) > 0 or (cfg.guide_pool or 0) > 0):
+        raise ValueError(f"follow_waste_share={cfg.follow_waste_share} measures the path against "
+                         "the map heuristic: set guide_lookahead_m > 0 or guide_pool > 0 (or "
+                         "follow_waste_share=0)")
 
 
 class TimeShare:
@@ -265,7 +283,8 @@ class DiTreeSSTBackbone(SSTBackbone):
         self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
                                "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
-                               "nodes_injected": 0, "perturb_batches": 0, "perturbs_kept": 0}
+                               "nodes_injected": 0, "perturb_batches": 0, "perturbs_kept": 0,
+                               "waste_starts": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -501,7 +520,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         L = float(cfg.follow_lookahead_m)
         xy_path = problem.robot.position(path)
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy_path, axis=0), axis=-1))])
-        start_i = rng.integers(0, T - 1, K)
+        start_i = self._follow_starts(xy_path, arc, T, K, L, rng)
         state = path[start_i].copy()
         prev = np.where((start_i > 0)[:, None], actions[np.maximum(start_i - 1, 0)], 0.0)
         reached = start_i.copy()      # the path index each row has come level with
@@ -557,6 +576,43 @@ class DiTreeSSTBackbone(SSTBackbone):
             return None
         i = int(start_i[best_row])
         return self._accept(np.concatenate([actions[:i]] + chunks[best_row]), cost, "follows_kept")
+
+    def _follow_starts(self, xy_path: np.ndarray, arc: np.ndarray, T: int, K: int, L: float,
+                       rng: np.random.Generator) -> np.ndarray:
+        """``K`` path indices in ``[0, T - 1)`` for a follow batch's rows: uniform, except that
+        ``follow_waste_share`` of them are drawn in proportion to the path's waste ahead of each
+        state (see :func:`path_waste`), where there is any."""
+        start = rng.integers(0, T - 1, K)
+        n = int(round(self.cfg.follow_waste_share * K))
+        if n == 0 or self.guide is None:
+            return start
+        w = path_waste(self.guide.cost_to_go(xy_path), arc, L)[:T - 1]
+        if w.sum() > 0:
+            start[:n] = rng.choice(T - 1, size=n, p=w / w.sum())
+            self.shortcut_stats["waste_starts"] += n
+        return start
+
+
+def path_waste(to_go: np.ndarray, arc: np.ndarray, lookahead_m: float) -> np.ndarray:
+    """Per path state ``i`` (``to_go[T + 1]``: the map heuristic's cost-to-go of each state;
+    ``arc``: the path's arc length), how many steps more than the path's average pace the path
+    takes from ``i`` over its next ``lookahead_m`` of arc, measured in shortest-route progress:
+    ``sum_j (1 - c * (to_go[j] - to_go[j + 1]))`` over those steps, ``c`` the path's steps per
+    metre of route progress overall, clipped at 0. A step whose cost-to-go is unknown counts
+    as being at the average pace."""
+    to_go = np.asarray(to_go, dtype=np.float64)
+    T = len(to_go) - 1
+    progress = to_go[:-1] - to_go[1:]
+    progress = np.where(np.isfinite(progress), progress, np.nan)
+    total = np.nansum(progress)
+    if T < 1 or not total > 0:
+        return np.zeros(T + 1)
+    pace = T / total
+    waste = np.where(np.isnan(progress), 0.0, 1.0 - pace * np.nan_to_num(progress))
+    cum = np.concatenate([[0.0], np.cumsum(waste)])
+    end = np.minimum(np.searchsorted(arc, arc + lookahead_m, "right") - 1, T)
+    end = np.maximum(end, np.arange(T + 1))
+    return np.maximum(cum[end] - cum, 0.0)
 
 
 class DiTreeSST(DiTree):

@@ -306,6 +306,62 @@ def test_guided_follows_aim_at_the_map_heuristics_subgoals(open_map):
             selection_radius=0.2, pruning_radius=0.1, follow_guide_share=0.5), shortcut_sampler=drive)
 
 
+def test_path_waste_is_where_the_path_is_slower_than_its_average_pace():
+    """A path that makes even progress except for a stretch where it stands still: the waste is
+    positive from a lookahead before the stretch to its end and 0 after it; an evenly paced path
+    wastes nothing; unknown cost-to-go counts as the average pace."""
+    from planners.ditree_sst import path_waste
+
+    to_go = np.concatenate([np.linspace(10.0, 8.0, 21), np.full(20, 8.0), np.linspace(8.0, 0.0, 81)[1:]])
+    arc = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(to_go)))])   # driven where it makes progress
+    w = path_waste(to_go, arc, lookahead_m=0.5)
+    assert w.shape == to_go.shape and (w >= 0).all()
+    assert (w[15:39] > 0).all() and 15 <= int(np.argmax(w)) <= 20   # from 0.5 m ahead of the stop
+    assert (w[:10] == 0).all() and (w[40:] == 0).all()              # (5 steps) to its end
+    even = np.linspace(5.0, 0.0, 51)
+    np.testing.assert_allclose(path_waste(even, 5.0 - even, 1.0), 0.0, atol=1e-9)
+    holes = to_go.copy()
+    holes[60] = np.inf
+    assert np.isfinite(path_waste(holes, arc, 0.5)).all()
+    assert (path_waste(np.zeros(5), np.zeros(5), 1.0) == 0).all()   # no progress at all: no waste
+
+
+def test_waste_drawn_follow_starts_lie_where_the_path_is_slow(open_map):
+    """With ``follow_waste_share=1`` every row of a follow batch starts where the path (a
+    wandering SST path that first waits 50 steps) wastes time against the map heuristic, the
+    more wasteful states the more often; with 0.5 the other half are uniform; without the
+    heuristic the setting is refused by name."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig, path_waste
+    from planners.tree import Tree
+
+    solution = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert solution.success
+    detour = np.concatenate([np.zeros((50, open_map.action_dim)), solution.actions])
+    cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=64,
+                          follow_share=1.0, follow_lookahead_m=1.0, follow_waste_share=1.0,
+                          guide_pool=4, inject=False)
+    backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=_Drive(solution.actions, 16))
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    path = backbone._path_states(detour)
+    xy = CAR.position(path)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=-1))])
+    rng = np.random.default_rng(0)
+    starts = backbone._follow_starts(xy, arc, len(detour), 64, 1.0, rng)
+    waste = path_waste(backbone.guide.cost_to_go(xy), arc, 1.0)
+    assert starts.shape == (64,) and (waste[starts] > 0).all() and backbone.shortcut_stats["waste_starts"] == 64
+    assert waste[starts].mean() > 1.2 * waste[:len(detour) - 1].mean()   # drawn by the waste
+    half = DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
+        selection_radius=0.2, pruning_radius=0.1, follow_share=1.0, follow_lookahead_m=1.0,
+        follow_waste_share=0.5, guide_pool=4), shortcut_sampler=_Drive(solution.actions, 16))
+    half.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    mixed = half._follow_starts(xy, arc, len(detour), 64, 1.0, rng)
+    assert (waste[mixed[:32]] > 0).all() and (mixed[32:] >= 50).any()   # the other half: uniform
+    with pytest.raises(ValueError, match="follow_waste_share"):
+        DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
+            selection_radius=0.2, pruning_radius=0.1, follow_waste_share=0.5),
+            shortcut_sampler=_Drive(solution.actions, 16))
+
+
 def test_sst_restart_grows_a_new_tree_from_the_root(open_map):
     """With ``sst_restart`` the switch retires every node but the root (none is selectable
     afterwards), and the search still improves on the first path and returns exact paths."""
