@@ -42,8 +42,9 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   the map heuristic (it takes more steps per metre of the shortest route over the next
   ``follow_lookahead_m`` than on average), not at uniformly drawn path states.
 * **Perturbing the path's own actions** (``perturb_share`` of the shortcut batches; off by
-  default: on the car's validation mazes it stayed within the noise, docs/anytime.md): copies of the best path with a random constant offset on a window
-  of its actions are re-simulated from the start, and the cheapest that reaches the goal sooner
+  default: on the car's validation mazes it stayed within the noise, docs/anytime.md): copies
+  of the best path with a random constant offset on a window of its actions are re-simulated
+  from the start, and the cheapest that reaches the goal sooner
   and stays valid is kept (:meth:`DiTreeSSTBackbone._perturb`): a local search for the last
   steps of a path that is tight for both the tree's and the policy's edges. With
   ``perturb_patience`` it only starts after that many batches in a row kept nothing, and stops

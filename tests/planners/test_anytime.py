@@ -348,7 +348,8 @@ def test_waste_drawn_follow_starts_lie_where_the_path_is_slow(open_map):
     rng = np.random.default_rng(0)
     starts = backbone._follow_starts(xy, arc, len(detour), 64, 1.0, rng)
     waste = path_waste(backbone.guide.cost_to_go(xy), arc, 1.0)
-    assert starts.shape == (64,) and (waste[starts] > 0).all() and backbone.shortcut_stats["waste_starts"] == 64
+    assert starts.shape == (64,) and (waste[starts] > 0).all()
+    assert backbone.shortcut_stats["waste_starts"] == 64
     assert waste[starts].mean() > 1.2 * waste[:len(detour) - 1].mean()   # drawn by the waste
     half = DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
         selection_radius=0.2, pruning_radius=0.1, follow_share=1.0, follow_lookahead_m=1.0,
