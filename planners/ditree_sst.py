@@ -136,13 +136,16 @@ class DiTreeSSTConfig(DiTreeConfig):
     follow_guide_lookahead_m: float = param(0.0, "how far along the map heuristic's route a "
                                                  "guided follow's subgoal lies [m]; 0: "
                                                  "guide_lookahead_m (the tree's)")
-    follow_waste_share: float = param(0.0, "share of each follow batch's rows that start where "
-                                           "the path wastes time against the map heuristic: at "
-                                           "path states drawn in proportion to how many more "
-                                           "steps than the path's average pace it takes for "
-                                           "the shortest-route progress of its next "
-                                           "follow_lookahead_m (needs guide_lookahead_m or "
-                                           "guide_pool); the rest start at uniform path states")
+    follow_waste_share: float | None = param(None, "share of each follow batch's rows that "
+                                                   "start where the path wastes time against "
+                                                   "the map heuristic: at path states drawn in "
+                                                   "proportion to how many more steps than the "
+                                                   "path's average pace it takes for the "
+                                                   "shortest-route progress of its next "
+                                                   "follow_lookahead_m (needs guide_lookahead_m "
+                                                   "or guide_pool); the rest start at uniform "
+                                                   "path states; None: the robot's default (0 "
+                                                   "where it has none)")
     sst_restart: bool = param(False, "at the first solution, retire DiTree's tree (its nodes are "
                                      "never selected again) and grow SST's from the root, with "
                                      "the first solution's cost as the best-cost bound")
@@ -196,7 +199,7 @@ class DiTreeSSTConfig(DiTreeConfig):
 
 #: The values of the per-robot shares for a robot whose registry entry has none.
 FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
-             "follow_guide_share": 0.0, "perturb_share": 0.0}
+             "follow_guide_share": 0.0, "perturb_share": 0.0, "follow_waste_share": 0.0}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:

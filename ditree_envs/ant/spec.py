@@ -54,7 +54,7 @@ PLANNER_DEFAULTS = {
                "batch_size": 8, "proposal": "policy", "guide_pool": 16, "guide_lookahead_m": 8.0},
     "ditree-sst": {"selection_radius": 0.8, "pruning_radius": 0.4, "uniform_share": 0.0,
                    "shortcut_share": 0.5, "follow_share": 1.0, "follow_lookahead_m": 12.0,
-                   "follow_guide_share": 0.5},
+                   "follow_guide_share": 0.5, "follow_waste_share": 0.5},
     "dp": {"execute_steps": 2, "max_steps": 1000},
 }
 
