@@ -524,7 +524,10 @@ class DiTreeSSTBackbone(SSTBackbone):
         L = float(cfg.follow_lookahead_m)
         xy_path = problem.robot.position(path)
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy_path, axis=0), axis=-1))])
-        start_i = self._follow_starts(xy_path, arc, T, K, L, rng)
+        # the heuristic's cost-to-go of every path state, where the waste draw or guided rows need it
+        to_go_path = (self.guide.cost_to_go(xy_path) if self.guide is not None
+                      and (guided or cfg.follow_waste_share) else None)
+        start_i = self._follow_starts(to_go_path, arc, T, K, L, rng)
         state = path[start_i].copy()
         prev = np.where((start_i > 0)[:, None], actions[np.maximum(start_i - 1, 0)], 0.0)
         reached = start_i.copy()      # the path index each row has come level with
@@ -535,7 +538,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         self.shortcut_stats["follow_batches"] += 1
         if guided:
             self.shortcut_stats["guided_follows"] += 1
-            to_go = self.guide.cost_to_go(xy_path[start_i])
+            to_go = to_go_path[start_i]
         while alive.any() and not deadline.expired():
             rows = np.flatnonzero(alive)
             if guided:
@@ -581,16 +584,17 @@ class DiTreeSSTBackbone(SSTBackbone):
         i = int(start_i[best_row])
         return self._accept(np.concatenate([actions[:i]] + chunks[best_row]), cost, "follows_kept")
 
-    def _follow_starts(self, xy_path: np.ndarray, arc: np.ndarray, T: int, K: int, L: float,
-                       rng: np.random.Generator) -> np.ndarray:
+    def _follow_starts(self, to_go_path: np.ndarray | None, arc: np.ndarray, T: int, K: int,
+                       L: float, rng: np.random.Generator) -> np.ndarray:
         """``K`` path indices in ``[0, T - 1)`` for a follow batch's rows: uniform, except that
         ``follow_waste_share`` of them are drawn in proportion to the path's waste ahead of each
-        state (see :func:`path_waste`), where there is any."""
+        state (see :func:`path_waste`; ``to_go_path``: the heuristic's cost-to-go of each path
+        state, None without a heuristic), where there is any."""
         start = rng.integers(0, T - 1, K)
         n = int(round(self.cfg.follow_waste_share * K))
-        if n == 0 or self.guide is None:
+        if n == 0 or to_go_path is None:
             return start
-        w = path_waste(self.guide.cost_to_go(xy_path), arc, L)[:T - 1]
+        w = path_waste(to_go_path, arc, L)[:T - 1]
         if w.sum() > 0:
             start[:n] = rng.choice(T - 1, size=n, p=w / w.sum())
             self.shortcut_stats["waste_starts"] += n
@@ -606,13 +610,15 @@ def path_waste(to_go: np.ndarray, arc: np.ndarray, lookahead_m: float) -> np.nda
     as being at the average pace."""
     to_go = np.asarray(to_go, dtype=np.float64)
     T = len(to_go) - 1
-    progress = to_go[:-1] - to_go[1:]
-    progress = np.where(np.isfinite(progress), progress, np.nan)
-    total = np.nansum(progress)
+    with np.errstate(invalid="ignore"):   # inf - inf: a step between two unknown states
+        progress = to_go[:-1] - to_go[1:]
+    known = np.isfinite(progress)
+    progress = np.where(known, progress, 0.0)
+    total = progress.sum()
     if T < 1 or not total > 0:
         return np.zeros(T + 1)
     pace = T / total
-    waste = np.where(np.isnan(progress), 0.0, 1.0 - pace * np.nan_to_num(progress))
+    waste = np.where(known, 1.0 - pace * progress, 0.0)
     cum = np.concatenate([[0.0], np.cumsum(waste)])
     end = np.minimum(np.searchsorted(arc, arc + lookahead_m, "right") - 1, T)
     end = np.maximum(end, np.arange(T + 1))

@@ -346,8 +346,9 @@ def test_waste_drawn_follow_starts_lie_where_the_path_is_slow(open_map):
     xy = CAR.position(path)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=-1))])
     rng = np.random.default_rng(0)
-    starts = backbone._follow_starts(xy, arc, len(detour), 64, 1.0, rng)
-    waste = path_waste(backbone.guide.cost_to_go(xy), arc, 1.0)
+    to_go = backbone.guide.cost_to_go(xy)
+    starts = backbone._follow_starts(to_go, arc, len(detour), 64, 1.0, rng)
+    waste = path_waste(to_go, arc, 1.0)
     assert starts.shape == (64,) and (waste[starts] > 0).all()
     assert backbone.shortcut_stats["waste_starts"] == 64
     assert waste[starts].mean() > 1.2 * waste[:len(detour) - 1].mean()   # drawn by the waste
@@ -355,7 +356,7 @@ def test_waste_drawn_follow_starts_lie_where_the_path_is_slow(open_map):
         selection_radius=0.2, pruning_radius=0.1, follow_share=1.0, follow_lookahead_m=1.0,
         follow_waste_share=0.5, guide_pool=4), shortcut_sampler=_Drive(solution.actions, 16))
     half.reset(open_map, Tree(open_map.start, open_map.action_dim))
-    mixed = half._follow_starts(xy, arc, len(detour), 64, 1.0, rng)
+    mixed = half._follow_starts(to_go, arc, len(detour), 64, 1.0, rng)
     assert (waste[mixed[:32]] > 0).all() and (mixed[32:] >= 50).any()   # the other half: uniform
     with pytest.raises(ValueError, match="follow_waste_share"):
         DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
