@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import re
 import time
 from collections import defaultdict
 
@@ -233,7 +234,8 @@ def _group(name: str) -> str:
 def _variant(text: str, parse) -> tuple[str, tuple[str, dict]]:
     """``LABEL=PLANNER[,KEY=VALUE...]`` -> (label, (planner, params))."""
     label, sep, rest = text.partition("=")
-    parts = [x for x in rest.split(",") if x] if sep else []
+    # commas inside brackets belong to a list value (KEY=[0.05,0])
+    parts = [x for x in re.split(r",(?![^\[]*\])", rest) if x] if sep else []
     if not label or not parts:
         raise ValueError(f"--variant {text!r}: expected LABEL=PLANNER[,KEY=VALUE...]")
     params = {}

@@ -63,6 +63,7 @@ shortcut attempts and acceptances. Tunables left unset take the robot's DiTree d
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import ClassVar
@@ -146,6 +147,13 @@ class DiTreeSSTConfig(DiTreeConfig):
                                                    "or guide_pool); the rest start at uniform "
                                                    "path states; None: the robot's default (0 "
                                                    "where it has none)")
+    follow_action_offset: tuple[float, ...] | None = param(
+        None, "the largest constant offset added to a follow rollout's policy actions, one "
+              "entry per action coordinate as a fraction of its range; each row draws a "
+              "uniform fraction of it, so a batch spans the policy itself to the full offset "
+              "(the car's throttle rate: a policy that drives faster than the expert it "
+              "imitates, which a time-optimal path does); None: the robot's default (no "
+              "offset where it has none)")
     sst_restart: bool = param(False, "at the first solution, retire DiTree's tree (its nodes are "
                                      "never selected again) and grow SST's from the root, with "
                                      "the first solution's cost as the best-cost bound")
@@ -195,11 +203,22 @@ class DiTreeSSTConfig(DiTreeConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_cost(self)
+        off = self.follow_action_offset
+        if off is not None:
+            try:
+                off = tuple(float(x) for x in off)
+            except (TypeError, ValueError):
+                raise ValueError(f"follow_action_offset must be a list of numbers (one per action "
+                                 f"coordinate, fractions of its range), got {off!r}") from None
+            if not all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in off):
+                raise ValueError(f"follow_action_offset must hold fractions in [-1, 1], got {off!r}")
+            self.follow_action_offset = off
 
 
 #: The values of the per-robot shares for a robot whose registry entry has none.
 FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
-             "follow_guide_share": 0.0, "perturb_share": 0.0, "follow_waste_share": 0.0}
+             "follow_guide_share": 0.0, "perturb_share": 0.0, "follow_waste_share": 0.0,
+             "follow_action_offset": ()}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
@@ -283,6 +302,10 @@ class DiTreeSSTBackbone(SSTBackbone):
         if self.cfg.sst_from_start:
             self.switch_to_sst()
         self._path_of: np.ndarray | None = None   # the actions whose states self._path holds
+        off = self.cfg.follow_action_offset
+        if off and len(off) != problem.action_dim:
+            raise ValueError(f"follow_action_offset has {len(off)} entries; the robot's actions "
+                             f"have {problem.action_dim} coordinates")
         self.time_share = TimeShare(self.cfg.shortcut_share, self.cfg.shortcut_patience)
         self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
@@ -535,6 +558,10 @@ class DiTreeSSTBackbone(SSTBackbone):
         chunks: list[list[np.ndarray]] = [[] for _ in range(K)]
         alive = np.ones(K, dtype=bool)
         best_steps, best_row = T, -1
+        offset = None   # each row's constant action offset: a uniform fraction of the largest
+        if cfg.follow_action_offset:
+            offset = (rng.random(K)[:, None] * np.asarray(cfg.follow_action_offset)
+                      * (problem.action_high - problem.action_low))
         self.shortcut_stats["follow_batches"] += 1
         if guided:
             self.shortcut_stats["guided_follows"] += 1
@@ -547,8 +574,9 @@ class DiTreeSSTBackbone(SSTBackbone):
             else:
                 ahead = np.searchsorted(arc, arc[reached[rows]] + L)
                 targets = np.where((ahead > T)[:, None], problem.goal, xy_path[np.minimum(ahead, T)])
+            kw = {} if offset is None else {"action_offset": offset[rows]}
             edges = draw_edges(self.shortcut_sampler, problem, state[rows], targets, rng=rng,
-                               prev_actions=prev[rows])
+                               prev_actions=prev[rows], **kw)
             traj = edges.trajectories(problem, state[rows])
             bad = ~problem.is_valid(traj[:, 1:])
             goal = problem.goal_reached(traj[:, 1:])

@@ -195,18 +195,31 @@ class FlowSampler:
 
     def sample_edges(self, problem, states: np.ndarray, targets: np.ndarray, *,
                      rng: np.random.Generator | None = None, context: Any = None,
-                     prev_actions: np.ndarray | None = None) -> Edges:
+                     prev_actions: np.ndarray | None = None,
+                     action_offset: np.ndarray | None = None) -> Edges:
         """As :meth:`sample` (the same actions for the same draws), with the trajectories: a
         closed-loop edge is simulated chunk by chunk to re-plan from each chunk's end, so its
         states come for the price of the last chunk (``Edges.states``, exactly
         ``problem.propagate(states, actions)``; the robots' rollouts do not depend on how a
-        sequence is cut). An open-loop edge (one chunk) has none: the caller propagates it."""
-        return self._draw(problem, states, targets, rng, context, prev_actions, simulate=True)
+        sequence is cut). An open-loop edge (one chunk) has none: the caller propagates it.
 
-    def _draw(self, problem, states, targets, rng, context, prev_actions, simulate: bool) -> Edges:
+        ``action_offset`` (``[K, m]`` or ``[m]``, physical units) is added to every action the
+        policy gives a row, clipped to the action bounds, before it is executed: the closed loop
+        re-plans from where the offset actions took the robot (a policy that drives faster or
+        turns harder than the expert it imitates, and corrects for it)."""
+        return self._draw(problem, states, targets, rng, context, prev_actions, simulate=True,
+                          action_offset=action_offset)
+
+    def _draw(self, problem, states, targets, rng, context, prev_actions, simulate: bool,
+              action_offset: np.ndarray | None = None) -> Edges:
         rng = rng if rng is not None else np.random.default_rng()
         states = np.asarray(states, dtype=np.float64).reshape(-1, problem.state_dim)
         K = len(states)
+        if action_offset is not None:
+            action_offset = np.broadcast_to(np.asarray(action_offset, dtype=np.float64),
+                                            (K, problem.action_dim))
+            if not np.isfinite(action_offset).all():
+                raise ValueError("action_offset must be finite")
         targets = np.asarray(targets, dtype=np.float64)
         if targets.shape[-1] != 2:
             targets = problem.robot.position(targets)
@@ -225,8 +238,9 @@ class FlowSampler:
         if self.execute_steps >= self.edge_steps:
             if len(aim):
                 targets[aim] = guide.subgoal(problem.robot.position(states[aim]))
-            return Edges(self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
-                                                    rng=rng)[:, :self.edge_steps])
+            chunk = self.policy.predict_action(self.observations(problem, states, targets, prev_actions),
+                                               rng=rng)[:, :self.edge_steps]
+            return Edges(self._offset(problem, chunk, action_offset))
         out = np.empty((K, self.edge_steps, problem.action_dim))
         traj = np.empty((K, self.edge_steps + 1, problem.state_dim)) if simulate else None
         if simulate:
@@ -236,7 +250,7 @@ class FlowSampler:
             if len(aim):
                 targets[aim] = guide.subgoal(problem.robot.position(s[aim]))
             chunk = self.policy.predict_action(self.observations(problem, s, targets, prev), rng=rng)
-            a = chunk[:, :self.execute_steps]
+            a = self._offset(problem, chunk[:, :self.execute_steps], action_offset)
             out[:, k:k + self.execute_steps] = a
             if simulate or k + self.execute_steps < self.edge_steps:
                 rolled = problem.propagate(s, a)
@@ -244,4 +258,11 @@ class FlowSampler:
                 if simulate:
                     traj[:, k + 1:k + 1 + self.execute_steps] = rolled[:, 1:]
         return Edges(out, states=traj)
+
+    @staticmethod
+    def _offset(problem, actions: np.ndarray, offset: np.ndarray | None) -> np.ndarray:
+        """``actions[K, T, m]`` plus each row's ``offset[K, m]``, clipped to the action bounds."""
+        if offset is None:
+            return actions
+        return np.clip(actions + offset[:, None], problem.action_low, problem.action_high)
 
