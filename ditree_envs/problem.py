@@ -17,6 +17,12 @@ import numpy as np
 from .maze import Maze
 
 
+def arc_length(points: np.ndarray) -> np.ndarray:
+    """``points[T, d] -> [T]``: the length along the polyline from its first point to each one."""
+    points = np.asarray(points, dtype=np.float64)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=-1))])
+
+
 def check_batch(states: np.ndarray, actions: np.ndarray, state_dim: int, action_dim: int) -> None:
     """Raise ValueError naming the problem unless ``states[B, n]``, ``actions[B, T, m]`` fit and are finite.
 

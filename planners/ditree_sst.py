@@ -70,7 +70,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ditree_envs.problem import PlanningProblem
+from ditree_envs.problem import PlanningProblem, arc_length
 
 from .base import Deadline, PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
@@ -546,7 +546,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         T, K, E = len(actions), cfg.shortcut_batch, self.shortcut_sampler.edge_steps
         L = float(cfg.follow_lookahead_m)
         xy_path = problem.robot.position(path)
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy_path, axis=0), axis=-1))])
+        arc = arc_length(xy_path)
         # the heuristic's cost-to-go of every path state, where the waste draw or guided rows need it
         to_go_path = (self.guide.cost_to_go(xy_path) if self.guide is not None
                       and (guided or cfg.follow_waste_share) else None)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ditree_envs.problem import PlanningProblem
+from ditree_envs.problem import PlanningProblem, arc_length
 
 from .base import Planner, PlanResult
 
@@ -316,7 +316,7 @@ class _Guide:
     def __init__(self, problem: PlanningProblem, states: np.ndarray, ahead_m: float):
         self.problem = problem
         self.xy = problem.robot.position(states)
-        self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.xy, axis=0), axis=1))])
+        self.arc = arc_length(self.xy)
         self.ahead_m = float(ahead_m)
         self.progress = 0
 

@@ -49,6 +49,7 @@ from scipy.signal import lfilter
 from ..car import dynamics
 from ..car.robot import CAR
 from ..maze import MapError, Maze
+from ..problem import arc_length
 
 REF_DS = 0.02            # m between reference samples
 REF_EXTENSION = 1.5      # m of straight reference beyond the goal, so the lookahead is defined
@@ -261,13 +262,9 @@ def _line(p0: np.ndarray, p1: np.ndarray, step: float) -> np.ndarray:
     return p0 + np.linspace(0.0, 1.0, k)[:, None] * (p1 - p0)
 
 
-def _arclength(pts: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-
-
 def resample(pts: np.ndarray, ds: float) -> np.ndarray:
     """Points ``ds`` apart in arc length along a dense polyline (last point kept)."""
-    s = _arclength(pts)
+    s = arc_length(pts)
     q = np.append(np.arange(0.0, s[-1], ds), s[-1])
     return np.column_stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])])
 

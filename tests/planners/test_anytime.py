@@ -9,7 +9,7 @@ import pytest
 
 from ditree_envs.car.robot import CAR
 from ditree_envs.maze import Maze
-from ditree_envs.problem import PlanningProblem
+from ditree_envs.problem import PlanningProblem, arc_length
 from planners import make_planner
 from planners.base import COST_METRICS, Deadline
 from planners.samplers import UniformSampler
@@ -306,6 +306,73 @@ def test_guided_follows_aim_at_the_map_heuristics_subgoals(open_map):
             selection_radius=0.2, pruning_radius=0.1, follow_guide_share=0.5), shortcut_sampler=drive)
 
 
+class _OffsetDrive(_Drive):
+    """:class:`_Drive` with ``sample_edges``, which adds each row's ``action_offset`` (recorded)."""
+
+    def __init__(self, actions: np.ndarray, edge_steps: int):
+        super().__init__(actions, edge_steps)
+        self.offsets: list[np.ndarray] = []
+
+    def sample_edges(self, problem, states, targets, *, rng=None, prev_actions=None, action_offset=None):
+        from planners.samplers import Edges
+
+        actions = self.sample(problem, states, targets, rng=rng, prev_actions=prev_actions)
+        if action_offset is not None:
+            self.offsets.append(np.asarray(action_offset).copy())
+            actions = np.clip(actions + action_offset[:, None], problem.action_low, problem.action_high)
+        return Edges(actions)
+
+
+def test_follow_rows_drive_with_a_uniform_share_of_the_action_offset(open_map):
+    """``follow_action_offset=[0.05, 0]``: every follow row drives the policy's actions plus a
+    constant throttle-rate offset, a uniform fraction of 5 % of its range, the same for the whole
+    row; the steering rate is untouched. With an offset small enough for the rows to drive the
+    solution still, a kept path is valid and cheaper. Without the setting no offset reaches the
+    sampler; a list of the wrong length or values is refused by name."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert solution.success
+    detour = np.concatenate([np.zeros((50, open_map.action_dim)), solution.actions])
+    cost = len(detour) * open_map.dt
+    for off in ([0.05, 0.0], [1e-4, 0.0], None):
+        cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=32,
+                              follow_share=1.0, follow_lookahead_m=1.0, follow_action_offset=off)
+        drive = _OffsetDrive(solution.actions, 16)
+        backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=drive)
+        backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+        rng, kept = np.random.default_rng(0), None
+        for _ in range(10):
+            drive.restart()
+            kept = backbone.improve(detour, cost, rng, Deadline(10.0)) or kept
+        if off is None:
+            assert drive.offsets == []
+            continue
+        assert drive.offsets
+        first = drive.offsets[0]
+        width = off[0] * (open_map.action_high[0] - open_map.action_low[0])
+        assert first.shape == (32, 2) and (first[:, 1] == 0).all()
+        assert (first[:, 0] >= 0).all() and (first[:, 0] <= width).all() and first[:, 0].std() > 0.1 * width
+        for later in drive.offsets[1:]:   # a row keeps its offset from edge to edge within a batch
+            assert np.isin(later[:, 0], np.concatenate([o[:, 0] for o in drive.offsets])).all()
+        if off[0] > 0.01:
+            continue   # 1 /s more throttle rate drives off the solution's line: nothing need arrive
+        assert kept is not None
+        actions, new_cost = kept
+        assert new_cost < cost
+        replay = open_map.propagate(open_map.start[None], actions[None])[0]
+        assert open_map.is_valid(replay).all() and open_map.goal_reached(replay[-1:])[0]
+    with pytest.raises(ValueError, match="follow_action_offset"):
+        make_planner("ditree-sst", follow_action_offset=[2.0, 0.0])
+    with pytest.raises(ValueError, match="follow_action_offset"):
+        make_planner("ditree-sst", follow_action_offset="fast")
+    bad = DiTreeSSTBackbone(UniformSampler(64), DiTreeSSTConfig(
+        selection_radius=0.2, pruning_radius=0.1, follow_action_offset=[0.05]), shortcut_sampler=drive)
+    with pytest.raises(ValueError, match="follow_action_offset has 1 entries"):
+        bad.reset(open_map, Tree(open_map.start, open_map.action_dim))
+
+
 def test_path_waste_is_where_the_path_is_slower_than_its_average_pace():
     """A path that makes even progress except for a stretch where it stands still: the waste is
     positive from a lookahead before the stretch to its end and 0 after it; an evenly paced path
@@ -344,7 +411,7 @@ def test_waste_drawn_follow_starts_lie_where_the_path_is_slow(open_map):
     backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
     path = backbone._path_states(detour)
     xy = CAR.position(path)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=-1))])
+    arc = arc_length(xy)
     rng = np.random.default_rng(0)
     to_go = backbone.guide.cost_to_go(xy)
     starts = backbone._follow_starts(to_go, arc, len(detour), 64, 1.0, rng)

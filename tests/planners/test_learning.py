@@ -428,6 +428,31 @@ def test_sample_edges_hands_over_the_simulated_states(trained):
     assert open_loop.states is None and open_loop.actions.shape == (5, 64, 2)
 
 
+def test_action_offset_is_added_to_every_executed_action_and_the_loop_replans(trained):
+    """``sample_edges(action_offset=...)``: the first chunk is the policy's actions plus each
+    row's offset, clipped to the bounds (the same draws as without it); the states are exactly
+    the offset actions propagated, so later chunks re-plan from where the offset took the robot;
+    a non-finite offset is refused."""
+    problem = validation_problems(["ValSmall"])["ValSmall"]
+    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
+    rng = np.random.default_rng(0)
+    states = problem.sample_states(rng, 4)
+    targets = problem.sample_positions(rng, 4)
+    closed = FlowSampler(policy, goal_bias=0.0, execute_steps=8, edge_steps=24)
+    plain = closed.sample_edges(problem, states, targets, rng=np.random.default_rng(3))
+    offset = np.array([[0.0, 0.0], [1.0, 0.0], [25.0, -0.5], [-1.0, 0.2]])
+    shifted = closed.sample_edges(problem, states, targets, rng=np.random.default_rng(3),
+                                  action_offset=offset)
+    np.testing.assert_allclose(shifted.actions[:, :8], np.clip(plain.actions[:, :8] + offset[:, None],
+                                                                problem.action_low, problem.action_high))
+    np.testing.assert_array_equal(shifted.actions[0], plain.actions[0])     # a zero offset: the policy
+    assert (shifted.actions[2, :, 0] == problem.action_high[0]).all()       # clipped at the bound
+    np.testing.assert_array_equal(shifted.states, problem.propagate(states, shifted.actions))
+    assert not np.allclose(shifted.actions[1, 8:], plain.actions[1, 8:] + offset[1])  # re-planned
+    with pytest.raises(ValueError, match="action_offset"):
+        closed.sample_edges(problem, states, targets, rng=rng, action_offset=[np.nan, 0.0])
+
+
 def test_shipped_checkpoint_loads_and_samples():
     from planners.learning.sampler import default_checkpoint
 
