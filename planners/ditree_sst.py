@@ -154,6 +154,11 @@ class DiTreeSSTConfig(DiTreeConfig):
               "(the car's throttle rate: a policy that drives faster than the expert it "
               "imitates, which a time-optimal path does); None: the robot's default (no "
               "offset where it has none)")
+    informed: bool | None = param(None, "SST's best-cost pruning with the maze's shortest route "
+                                        "(a grid lower bound) instead of the straight line, and "
+                                        "the active nodes that can no longer lead to a cheaper "
+                                        "solution retired each time the best cost drops; None: "
+                                        "the robot's default (False where it has none)")
     sst_restart: bool = param(False, "at the first solution, retire DiTree's tree (its nodes are "
                                      "never selected again) and grow SST's from the root, with "
                                      "the first solution's cost as the best-cost bound")
@@ -218,7 +223,7 @@ class DiTreeSSTConfig(DiTreeConfig):
 #: The values of the per-robot shares for a robot whose registry entry has none.
 FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
              "follow_guide_share": 0.0, "perturb_share": 0.0, "follow_waste_share": 0.0,
-             "follow_action_offset": ()}
+             "follow_action_offset": (), "informed": False}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
@@ -359,6 +364,11 @@ class DiTreeSSTBackbone(SSTBackbone):
                     continue
             self.witnesses.add(f[None])
             self.rep.append(int(i))
+        self.solution_improved()   # the nodes that cannot pay any more, with ``informed``
+
+    def solution_improved(self) -> None:
+        if self.sst_on:   # DiTree's rules keep every node until the switch
+            super().solution_improved()
 
     def path_cost(self, states: np.ndarray, actions: np.ndarray) -> float:
         """The cost of a path or of a stretch of one (``states[T+1]``, ``actions[T]``), by the

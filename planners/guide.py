@@ -20,6 +20,8 @@ simulated and checked, so a bad subgoal costs time, not validity.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ditree_envs.collision import DiscChecker
@@ -150,6 +152,50 @@ class GeodesicGuide:
                 best = np.where(better, v, best)
                 point = np.where(better, p, point)
         return point, best
+
+    #: The most an 8-connected grid path is longer than the straight segment it stands for.
+    OCTILE = 1.0 / np.cos(np.pi / 8)   # 1.0824
+
+    def lower_bound(self, xy) -> np.ndarray:
+        """A lower bound of the shortest route from each position ``xy[..., 2]`` to the goal [m],
+        walls in the way counted: the nearest grid point's :meth:`cost_to_go` shrunk by the grid
+        path's largest excess over a straight one (:attr:`OCTILE`) and two grid steps (a grid path
+        bends at grid points, a robot between them), less the way to that point; 0 where the
+        nearest point is not free or has no route (the heuristic knows nothing there).
+
+        Built on the optimistic free space (a passage the grid calls open may be too narrow, never
+        the other way round), so it is below the true route except where a passage narrower than
+        the grid's step is missed: for pruning, which may cost optimality, never validity."""
+        xy = np.asarray(xy, dtype=np.float64)
+        flat = xy.reshape(-1, 2)
+        self._lower_bound_table()
+        H, W = self.shape
+        c = np.rint((flat[:, 0] - self._x0) / self.res).astype(np.intp)
+        r = np.rint((self._y0 - flat[:, 1]) / self.res).astype(np.intp)
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        p = np.where(inside, np.clip(r, 0, H - 1) * W + np.clip(c, 0, W - 1), 0)
+        out = np.where(inside, self._lb[p] - np.hypot(*(flat - self.xy[p]).T), 0.0)
+        return np.maximum(out, 0.0).reshape(xy.shape[:-1])
+
+    def lower_bound_at(self, x: float, y: float) -> float:
+        """:meth:`lower_bound` of one position, without numpy's per-call overhead (a tree's
+        insert asks for one node at a time)."""
+        self._lower_bound_table()
+        c = round((x - self._x0) / self.res)
+        r = round((self._y0 - y) / self.res)
+        H, W = self.shape
+        if not (0 <= r < H and 0 <= c < W):
+            return 0.0
+        p = r * W + c
+        px, py = self._x0 + c * self.res, self._y0 - r * self.res
+        return max(self._lb_list[p] - math.hypot(x - px, y - py), 0.0)
+
+    def _lower_bound_table(self) -> None:
+        """Per grid point, its route length shrunk as :meth:`lower_bound` says (built once)."""
+        if not hasattr(self, "_lb"):
+            lb = self.dist / self.OCTILE - 2.0 * self.res
+            self._lb = np.where(np.isfinite(lb), np.maximum(lb, 0.0), 0.0)
+            self._lb_list = self._lb.tolist()
 
     def cost_to_go(self, xy) -> np.ndarray:
         """Shortest grid-path length from each position ``xy[..., 2]`` to the goal [m]."""

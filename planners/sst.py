@@ -41,6 +41,7 @@ from ditree_envs.problem import PlanningProblem
 
 from .base import COST_METRICS, PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
+from .guide import GeodesicGuide, footprint_radius
 from .nn import NearestNeighbors
 from .ompl_rrt import check_durations
 from .samplers import UniformSampler
@@ -66,6 +67,11 @@ class SSTConfig(BackboneConfig):
                                  "(False: stop at the first solution)")
     cost: str = param("length_m", "what SST minimises: 'length_m' (planar path length) or "
                                   "'duration_s' (path duration, time-optimal)")
+    informed: bool = param(False, "best-cost pruning with the maze's shortest route (a grid "
+                                  "lower bound, planners.guide) instead of the straight line to "
+                                  "the goal, and each time the best cost drops the active nodes "
+                                  "that can no longer lead to a cheaper solution are retired "
+                                  "(the project's SST only)")
     implementation: str = param("auto", "'auto': OMPL's control.SST when the installed OMPL can "
                                         "construct it, else the project's; 'ditree': always the "
                                         "project's")
@@ -107,14 +113,56 @@ class SSTBackbone(RRTBackbone):
     def cost_to_go(self, state: np.ndarray) -> float:
         """A lower bound of the cost from ``state`` to the goal region: the straight-line gap to
         it (over the robot's ``max_speed`` for a duration cost; 0 for a robot without one)."""
-        gap = max(0.0, float(self.problem.goal_distance(state[None])[0]) - self.problem.goal_tolerance)
+        problem = self.problem
+        gap = float(problem.goal_distance(state[None])[0])
+        if self.route is not None:
+            x, y = problem.robot.position(state)
+            gap = max(gap, self.route.lower_bound_at(float(x), float(y)))
+        gap = max(0.0, gap - problem.goal_tolerance)
         if self.cost_metric == "duration_s":
-            vmax = getattr(self.problem.robot, "max_speed", None)
+            vmax = getattr(problem.robot, "max_speed", None)
             return gap / vmax if vmax else 0.0
         return gap
 
+    def costs_to_go(self, states: np.ndarray) -> np.ndarray:
+        """:meth:`cost_to_go` of each of ``states[K, n]``; with ``informed``, the longer of the
+        straight line and the maze's route (:meth:`GeodesicGuide.lower_bound`)."""
+        problem = self.problem
+        gap = problem.goal_distance(states)
+        if self.route is not None:
+            gap = np.maximum(gap, self.route.lower_bound(problem.robot.position(states)))
+        gap = np.maximum(gap - problem.goal_tolerance, 0.0)
+        if self.cost_metric == "duration_s":
+            vmax = getattr(problem.robot, "max_speed", None)
+            return gap / vmax if vmax else np.zeros_like(gap)
+        return gap
+
+    def solution_improved(self) -> None:
+        """With ``informed``: retire every active node (but the root) whose cost plus its
+        :meth:`cost_to_go` is not below the new best cost; it can lead to no cheaper solution,
+        and an expansion from it would only be pruned."""
+        if self.route is None:
+            return
+        tree = self.tree
+        ids = np.flatnonzero(self.nn.alive_mask()[:tree.count])
+        ids = ids[ids > 0]
+        if not len(ids):
+            return
+        dead = ids[tree.cost[ids] + self.costs_to_go(tree.states[ids]) >= self.best_cost]
+        for node in dead:
+            self._deactivate(int(node))
+        self.informed_retired += len(dead)
+
+    def run_stats(self) -> dict:
+        return {"informed_retired": self.informed_retired} if self.route is not None else {}
+
     def reset(self, problem: PlanningProblem, tree: Tree) -> None:
         super().reset(problem, tree)
+        self.route = None   # the map heuristic whose lower bound prunes, with ``informed``
+        self.informed_retired = 0
+        if getattr(self.cfg, "informed", False):
+            self.route = self.guide if self.guide is not None else GeodesicGuide(
+                problem.maze, problem.goal, footprint_radius(problem.robot))
         self.witnesses = NearestNeighbors(self.nn.dim)
         self.rep: list[int] = []          # witness -> its representative node (or -1)
         root = self.features(tree.states[:1])
@@ -219,7 +267,8 @@ class SST:
             raise ValueError(f"no default SST radii for robot {problem.robot.name!r}; set "
                              "selection_radius and pruning_radius")
         # OMPL's SST records no history and minimises length: ours runs anytime or for a duration
-        ompl = cfg.implementation == "auto" and not cfg.anytime and cfg.cost == "length_m"
+        ompl = (cfg.implementation == "auto" and not cfg.anytime and cfg.cost == "length_m"
+                and not cfg.informed)
         if ompl and ompl_sst_available():
             return self._plan_ompl(problem, budget_s, seed, cfg)
         return SSTBackbone(cfg).run(problem, budget_s, seed)

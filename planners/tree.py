@@ -332,6 +332,13 @@ class RRTBackbone:
             return None
         return best[rng.integers(len(best), size=k)]
 
+    def solution_improved(self) -> None:
+        """Called each time ``best_cost`` drops (SST retires nodes that can no longer pay)."""
+
+    def run_stats(self) -> dict[str, Any]:
+        """Counters a subclass adds to ``PlanResult.extra``."""
+        return {}
+
     def features(self, states: np.ndarray) -> np.ndarray:
         return metric_features(self.problem, states, self.cfg.heading_weight)
 
@@ -470,6 +477,7 @@ class RRTBackbone:
                         found_at = now
                     self.best_cost, best_actions = float(tree.cost[i]), tree.path_actions(i)
                     history.append([now, self.best_cost])
+                    self.solution_improved()
                     if self.stop_on_goal():
                         done, looked_at = True, k + 1
                         break
@@ -482,6 +490,7 @@ class RRTBackbone:
                 if better is not None and better[1] < self.best_cost:
                     best_actions, self.best_cost = better[0], float(better[1])
                     history.append([deadline.elapsed(), self.best_cost])
+                    self.solution_improved()
 
         common: dict[str, Any] = dict(
             iterations=iterations, tree_size=len(tree), time_split=dict(timer.totals),
@@ -489,7 +498,7 @@ class RRTBackbone:
             tree=tree.planar_edges(problem.robot.position),
             extra={"nodes_added": tree.count, "nn_rebuilds": self.nn.rebuilds,
                    "expansions_dropped": int(tree.failures[:tree.count].sum()),
-                   "nodes_retired": self.retired})
+                   "nodes_retired": self.retired, **self.run_stats()})
         if not self.stop_on_goal():
             common.update(cost_history=history, cost_metric=self.cost_metric)
         if best_actions is None:
