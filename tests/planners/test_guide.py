@@ -48,6 +48,29 @@ def test_the_distance_goes_around_the_wall_and_is_infinite_where_no_way_leads():
     np.testing.assert_array_equal(closed.subgoal(m.cell_to_world([(1, 3)])), closed.goal[None])
 
 
+def test_the_lower_bound_is_below_the_route_round_the_walls_and_above_the_straight_line():
+    """``lower_bound``: below the grid distance everywhere, and below the true route from the
+    U's top corridor to the goal in the bottom one (which passes outside both corners of the
+    wall's end), yet far above the 2 m straight line; 0 outside the map; ``lower_bound_at``
+    gives the same values one position at a time."""
+    maze, g = _guide(U, (3, 1))
+    rng = np.random.default_rng(0)
+    xy = g.xy[g.free] + rng.uniform(-0.12, 0.12, (int(g.free.sum()), 2))
+    lb = g.lower_bound(xy)
+    assert (lb >= 0).all() and (lb <= g.cost_to_go(xy) + 1e-9).all()
+    np.testing.assert_array_equal(lb, [g.lower_bound_at(x, y) for x, y in xy])
+    end = maze.cell_to_world((2, 4))
+    top, bottom = end + [0.5, 0.5], end + [0.5, -0.5]   # the wall end's corners
+    top_row = np.array([maze.cell_to_world((1, c)) for c in range(1, 5)])
+    top_row = top_row + rng.uniform(-0.35, 0.35, top_row.shape)
+    route = (np.linalg.norm(top_row - top, axis=1) + 1.0 + np.linalg.norm(bottom - g.goal))
+    lb_top = g.lower_bound(top_row)
+    assert (lb_top <= route).all(), (lb_top, route)
+    start = maze.cell_to_world((1, 1))
+    assert g.lower_bound(start) > 3 * np.linalg.norm(start - g.goal)   # 2 m as the crow flies
+    assert g.lower_bound(np.array([[-50.0, 0.0]]))[0] == 0.0 and g.lower_bound_at(-50.0, 0.0) == 0.0
+
+
 def test_subgoals_lie_the_lookahead_along_the_path_in_free_space():
     maze, g = _guide(U, (3, 1), lookahead=3.0)
     starts = maze.cell_to_world([(1, 1), (1, 2), (1, 5), (3, 4)])
@@ -186,11 +209,46 @@ def test_the_policy_aims_its_goal_rows_at_the_subgoals():
     np.testing.assert_allclose(seen[-1], np.broadcast_to(problem.goal, (3, 2)))  # no guide: the goal
 
 
+def test_informed_sst_retires_the_nodes_that_cannot_pay_and_keeps_the_path_valid():
+    """``informed=True``: the tree ends with no active node (but the root) whose cost plus the
+    route's lower bound reaches the best cost, some nodes were retired for it, the path is valid
+    and the history only falls; without it no node is retired that way."""
+    from planners.base import resolve_robot_defaults
+    from planners.sst import SSTBackbone, SSTConfig
+
+    problem = _u_problem()
+    for informed in (True, False):
+        cfg = resolve_robot_defaults(SSTConfig(anytime=True, cost="duration_s", selection_radius=1.0,
+                                               implementation="ditree", informed=informed), "sst", "car")
+        backbone = SSTBackbone(cfg)
+        r = backbone.run(problem, 3.0, 0)
+        assert r.success
+        replay = problem.propagate(problem.start[None], r.actions[None])[0]
+        assert problem.is_valid(replay).all() and problem.goal_reached(replay[-1:])[0]
+        h = np.asarray(r.cost_history)
+        assert (np.diff(h[:, 1]) < 0).all()
+        if not informed:
+            assert "informed_retired" not in r.extra and backbone.route is None
+            continue
+        assert r.extra["informed_retired"] > 0
+        tree = backbone.tree
+        ids = np.flatnonzero(backbone.nn.alive_mask()[:tree.count])
+        ids = ids[ids > 0]
+        lower = tree.cost[ids] + backbone.costs_to_go(tree.states[ids])
+        assert (lower < backbone.best_cost).all()
+        gap = problem.goal_distance(tree.states[ids]) - problem.goal_tolerance
+        straight = np.maximum(gap, 0) / CAR.max_speed
+        assert (backbone.costs_to_go(tree.states[ids]) >= straight - 1e-12).all()
+    with pytest.raises(ValueError, match="informed"):
+        make_planner("sst", informed="yes")
+
+
 def test_sst_backbones_take_the_guide_too():
     pytest.importorskip("onnxruntime")
     problem = _u_problem()
-    for params in ({}, {"guide_pool": 8, "guide_lookahead_m": 2.0}):
+    for params in ({}, {"guide_pool": 8, "guide_lookahead_m": 2.0}, {"informed": True}):
         r = make_planner("ditree-sst", **params).plan(problem, budget_s=2.0, seed=0)
         assert r.success, params
+        assert ("informed_retired" in r.extra) == bool(params.get("informed"))
         replay = problem.propagate(problem.start[None], r.actions[None])[0]
         assert problem.is_valid(replay).all() and problem.goal_reached(replay[-1:])[0]
