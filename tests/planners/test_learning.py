@@ -408,16 +408,23 @@ def test_sampler_closed_loop_matches_policy_calls(trained):
         FlowSampler(policy, execute_steps=7)
 
 
+def _closed_loop(trained, n: int, goal_bias: float):
+    """ValSmall, the trained policy, ``n`` random states and targets, and a closed-loop sampler
+    (8 actions per call, 24 per edge)."""
+    problem = validation_problems(["ValSmall"])["ValSmall"]
+    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
+    rng = np.random.default_rng(0)
+    states = problem.sample_states(rng, n)
+    targets = problem.sample_positions(rng, n)
+    return problem, policy, states, targets, FlowSampler(policy, goal_bias=goal_bias, execute_steps=8,
+                                                         edge_steps=24)
+
+
 def test_sample_edges_hands_over_the_simulated_states(trained):
     """A closed-loop edge is simulated chunk by chunk anyway: ``sample_edges`` gives the same
     actions as ``sample`` for the same draws, and states exactly equal to propagating them (the
     tree uses these instead of simulating the edge again); an open-loop edge has none."""
-    problem = validation_problems(["ValSmall"])["ValSmall"]
-    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
-    rng = np.random.default_rng(0)
-    states = problem.sample_states(rng, 5)
-    targets = problem.sample_positions(rng, 5)
-    closed = FlowSampler(policy, goal_bias=0.5, execute_steps=8, edge_steps=24)
+    problem, policy, states, targets, closed = _closed_loop(trained, 5, goal_bias=0.5)
     edges = closed.sample_edges(problem, states, targets, rng=np.random.default_rng(7))
     actions = closed.sample(problem, states, targets, rng=np.random.default_rng(7))
     np.testing.assert_array_equal(edges.actions, actions)
@@ -433,12 +440,8 @@ def test_action_offset_is_added_to_every_executed_action_and_the_loop_replans(tr
     row's offset, clipped to the bounds (the same draws as without it); the states are exactly
     the offset actions propagated, so later chunks re-plan from where the offset took the robot;
     a non-finite offset is refused."""
-    problem = validation_problems(["ValSmall"])["ValSmall"]
-    policy = FlowPolicy.from_checkpoint(trained[0], backend="torch")
+    problem, _, states, targets, closed = _closed_loop(trained, 4, goal_bias=0.0)
     rng = np.random.default_rng(0)
-    states = problem.sample_states(rng, 4)
-    targets = problem.sample_positions(rng, 4)
-    closed = FlowSampler(policy, goal_bias=0.0, execute_steps=8, edge_steps=24)
     plain = closed.sample_edges(problem, states, targets, rng=np.random.default_rng(3))
     offset = np.array([[0.0, 0.0], [1.0, 0.0], [25.0, -0.5], [-1.0, 0.2]])
     shifted = closed.sample_edges(problem, states, targets, rng=np.random.default_rng(3),
