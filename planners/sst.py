@@ -18,7 +18,9 @@ The project's own SST is the RRT backbone of :mod:`planners.tree` with SST's two
   chain of inactive ancestors that are left without children.
 
 * **best-cost pruning** (once a solution exists): a new node whose cost plus a lower bound of its
-  cost to the goal is not below the best solution's cost is not added.
+  cost to the goal is not below the best solution's cost is not added. With ``informed`` the
+  bound takes the maze's shortest route into account (:meth:`GeodesicGuide.lower_bound`), and
+  each time the best cost drops the active nodes that can no longer pay are retired.
 
 Expansion is Monte-Carlo propagation, as in the paper: one uniformly random action held for a
 random duration of ``min_steps..max_steps`` env steps. Every step of the edge is collision- and
@@ -112,7 +114,9 @@ class SSTBackbone(RRTBackbone):
 
     def cost_to_go(self, state: np.ndarray) -> float:
         """A lower bound of the cost from ``state`` to the goal region: the straight-line gap to
-        it (over the robot's ``max_speed`` for a duration cost; 0 for a robot without one)."""
+        it, or with ``informed`` the longer of that and the maze's route (over the robot's
+        ``max_speed`` for a duration cost; 0 for a robot without one). :meth:`costs_to_go` for
+        one state, without numpy's per-call overhead: :meth:`insert` asks node by node."""
         problem = self.problem
         gap = float(problem.goal_distance(state[None])[0])
         if self.route is not None:
