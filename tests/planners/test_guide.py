@@ -239,6 +239,8 @@ def test_informed_sst_retires_the_nodes_that_cannot_pay_and_keeps_the_path_valid
         gap = problem.goal_distance(tree.states[ids]) - problem.goal_tolerance
         straight = np.maximum(gap, 0) / CAR.max_speed
         assert (backbone.costs_to_go(tree.states[ids]) >= straight - 1e-12).all()
+        one_by_one = [backbone.cost_to_go(x) for x in tree.states[ids[:50]]]   # insert's path
+        np.testing.assert_allclose(one_by_one, backbone.costs_to_go(tree.states[ids[:50]]), rtol=1e-12)
     with pytest.raises(ValueError, match="informed"):
         make_planner("sst", informed="yes")
 
