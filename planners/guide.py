@@ -133,20 +133,29 @@ class GeodesicGuide:
             ahead = np.where(move, self.pred[ahead], ahead)
         return ahead
 
+    def _grid_cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (row, column) of the grid point nearest each position ``xy[K, 2]`` (may lie
+        outside the grid)."""
+        c = np.rint((xy[:, 0] - self._x0) / self.res).astype(np.intp)
+        r = np.rint((self._y0 - xy[:, 1]) / self.res).astype(np.intp)
+        return r, c
+
+    def _grid_points(self, r: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Whether each (row, column) lies on the grid, and its flat point index (0 where not)."""
+        H, W = self.shape
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        return inside, np.where(inside, np.clip(r, 0, H - 1) * W + np.clip(c, 0, W - 1), 0)
+
     def _nearest_points(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per position, the grid point of the 3 x 3 points around it with the least
         ``dist + |xy - point|``, and that value (``inf`` where none is free and reached)."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        H, W = self.shape
-        c0 = np.rint((xy[:, 0] - self._x0) / self.res).astype(np.intp)
-        r0 = np.rint((self._y0 - xy[:, 1]) / self.res).astype(np.intp)
+        r0, c0 = self._grid_cells(xy)
         best = np.full(len(xy), np.inf)
         point = np.full(len(xy), self.goal_point, dtype=np.intp)
         for dr in (-1, 0, 1):
             for dc in (-1, 0, 1):
-                r, c = r0 + dr, c0 + dc
-                inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-                p = np.where(inside, np.clip(r, 0, H - 1) * W + np.clip(c, 0, W - 1), 0)
+                inside, p = self._grid_points(r0 + dr, c0 + dc)
                 v = np.where(inside, self.dist[p] + np.hypot(*(xy - self.xy[p]).T), np.inf)
                 better = v < best
                 best = np.where(better, v, best)
@@ -169,11 +178,7 @@ class GeodesicGuide:
         xy = np.asarray(xy, dtype=np.float64)
         flat = xy.reshape(-1, 2)
         self._lower_bound_table()
-        H, W = self.shape
-        c = np.rint((flat[:, 0] - self._x0) / self.res).astype(np.intp)
-        r = np.rint((self._y0 - flat[:, 1]) / self.res).astype(np.intp)
-        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-        p = np.where(inside, np.clip(r, 0, H - 1) * W + np.clip(c, 0, W - 1), 0)
+        inside, p = self._grid_points(*self._grid_cells(flat))
         out = np.where(inside, self._lb[p] - np.hypot(*(flat - self.xy[p]).T), 0.0)
         return np.maximum(out, 0.0).reshape(xy.shape[:-1])
 
