@@ -73,7 +73,7 @@ import numpy as np
 from ditree_envs.problem import PlanningProblem, arc_length
 
 from .base import Deadline, PlanResult, param, resolve_robot_defaults
-from .checks import Ranges
+from .checks import Ranges, check_file, policy_names
 from .ditree import DiTree, DiTreeConfig
 from .nn import NearestNeighbors
 from .samplers import MixtureSampler, UniformSampler, draw_edges
@@ -154,6 +154,12 @@ class DiTreeSSTConfig(DiTreeConfig):
               "(the car's throttle rate: a policy that drives faster than the expert it "
               "imitates, which a time-optimal path does); None: the robot's default (no "
               "offset where it has none)")
+    shortcut_checkpoint: str = param("", "the policy the shortcut and follow rollouts drive with "
+                                         "(a checkpoint path or a shipped name, as checkpoint); "
+                                         "'' the tree's own. A policy trained on faster experts "
+                                         "can straighten and speed up a path the tree's policy "
+                                         "found, while the tree keeps the policy that finds "
+                                         "first paths fastest")
     informed: bool | None = param(None, "SST's best-cost pruning with the maze's shortest route "
                                         "(a grid lower bound) instead of the straight line, and "
                                         "the active nodes that can no longer lead to a cheaper "
@@ -208,6 +214,7 @@ class DiTreeSSTConfig(DiTreeConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_cost(self)
+        check_file(self, "shortcut_checkpoint", policy_names())
         off = self.follow_action_offset
         if off is not None:
             try:
@@ -683,8 +690,11 @@ class DiTreeSST(DiTree):
         return cfg
 
     def _make_backbone(self, sampler, cfg: DiTreeSSTConfig, flow) -> DiTreeSSTBackbone:
-        from .learning.sampler import FlowSampler
-        shortcut = FlowSampler(policy=flow.policy, robot=flow.robot, goal_bias=0.0,
+        from .learning.sampler import FlowSampler, resolve_checkpoint
+        policy = flow.policy
+        if cfg.shortcut_checkpoint:
+            policy = resolve_checkpoint(flow.robot, cfg.shortcut_checkpoint, euler_steps=cfg.euler_steps)
+        shortcut = FlowSampler(policy=policy, robot=flow.robot, goal_bias=0.0,
                                execute_steps=flow.execute_steps, edge_steps=flow.edge_steps)
         return DiTreeSSTBackbone(sampler, cfg, shortcut)
 

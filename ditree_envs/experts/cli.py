@@ -19,6 +19,7 @@ and ``stats.png``) are written into the dataset's folder, and also into ``--stat
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -60,6 +61,10 @@ def _add_generation_args(p: argparse.ArgumentParser, robot: str, default_map: st
                    help=f"drop episodes not at the goal after this many steps (default {default_max_steps})")
     p.add_argument("--batch-size", type=_positive_int, default=512, help="episodes simulated in lock-step")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--expert", action="append", default=[], metavar="NAME=VALUE",
+                   help="override one field of the expert's config (repeatable): a range as LOW:HIGH "
+                        "(cruise_speed=2.8:3.6), a single number as VALUE; the names are the config's "
+                        "fields (docs/dataset.md). The config used is stored in the dataset's metadata")
     g = p.add_argument_group("generated maps", "collect on maps of ditree_envs.procedural as well as "
                              "(--map-share) on --map; docs/dataset.md, 'On generated maps'")
     g.add_argument("--families", default=None, metavar="F1,F2,...",
@@ -71,6 +76,45 @@ def _add_generation_args(p: argparse.ArgumentParser, robot: str, default_map: st
                    help="size of every generated map (default: each side drawn from 12-31 cells)")
     g.add_argument("--map-share", type=float, default=0.0, metavar="F",
                    help="share of the episodes on --map (default 0: all on the generated maps)")
+
+
+def expert_config(default, overrides: list[str]):
+    """``default`` (an expert config dataclass) with ``--expert NAME=VALUE`` overrides applied: a
+    range field takes ``LOW:HIGH`` (or one number, a range of one value), a number field a
+    number. The result goes through the config's own checks, so a bad range is named there."""
+    import dataclasses
+
+    fields = {f.name: getattr(default, f.name) for f in dataclasses.fields(default)}
+    changes = {}
+    for item in overrides:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in fields:
+            raise CliError(f"--expert {item!r}: expected NAME=VALUE with NAME one of {', '.join(fields)}")
+        current = fields[name]
+        if isinstance(current, bool):
+            raise CliError(f"--expert {name}: a flag, not settable here")
+        try:
+            if isinstance(current, tuple):
+                parts = [float(v) for v in text.split(":")]
+                if len(parts) not in (1, 2):
+                    raise ValueError
+                value = (parts[0], parts[-1])
+            elif isinstance(current, int) or current is None:   # None: an optional count
+                value = int(text)
+            else:
+                value = float(text)
+        except ValueError:
+            want = ("LOW:HIGH (two numbers)" if isinstance(current, tuple)
+                    else "a whole number" if isinstance(current, int) or current is None else "a number")
+            raise CliError(f"--expert {name}={text!r}: expected {want}") from None
+        if not all(math.isfinite(v) for v in (value if isinstance(value, tuple) else (value,))):
+            raise CliError(f"--expert {name}={text!r}: not a finite number")
+        changes[name] = value
+    try:
+        return dataclasses.replace(default, **changes)
+    except ValueError as exc:
+        raise CliError(f"--expert: {exc}") from None
 
 
 def _parse_seed_range(text: str) -> tuple[int, int]:
@@ -232,6 +276,7 @@ def write_expert_dataset(args: argparse.Namespace, robot: str, config, plan_epis
     from . import dataset as ds
     from .car_expert import GenerationReport
 
+    config = expert_config(config, args.expert)
     spec = get_robot(robot)
     if args.max_steps > spec.max_episode_steps:
         raise CliError(f"--max-steps {args.max_steps} exceeds the env's time limit of "
@@ -364,8 +409,9 @@ def run_ant(args: argparse.Namespace) -> int:
     """``ditree-dataset ant``: the ant spec's expert hook (``--families`` spreads the episodes over
     generated maps, :func:`map_plan`, as for the car)."""
     from . import dataset as ds
-    from .ant_expert import generate_ant_dataset
+    from .ant_expert import AntExpertConfig, generate_ant_dataset
 
+    config = expert_config(AntExpertConfig(), args.expert) if args.expert else None
     generated = args.families is not None
     maps = generated_meta = env = None
     dataset_id = args.dataset_id
@@ -379,7 +425,7 @@ def run_ant(args: argparse.Namespace) -> int:
             args.episodes, seed=args.seed, dataset_id=dataset_id, force=args.force,
             noise=args.noise, map_name=args.map, max_steps=args.max_steps, batch_size=args.batch_size,
             stats_dir=args.stats_dir, progress=not args.no_progress, maps=maps,
-            generated=generated_meta, env=env)
+            generated=generated_meta, env=env, config=config)
     except (ds.DatasetError, MapError, ValueError, RuntimeError) as exc:
         raise CliError(str(exc)) from None
     print(text, end="")

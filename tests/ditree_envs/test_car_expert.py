@@ -182,6 +182,37 @@ def test_bad_values_give_a_clear_error(argv, message, tmp_path, monkeypatch, cap
     assert list(tmp_path.iterdir()) == []
 
 
+def test_expert_overrides_reach_every_episode_and_the_metadata(tmp_path, monkeypatch):
+    """``--expert cruise_speed=3.0:3.6 --expert min_path_cells=4``: every episode draws its cruise
+    speed from the new range, and the dataset's metadata records the config it was made with."""
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    assert main(["car", "--episodes", "3", "--seed", "2", "--dataset-id", "tt/fast-v0", "--no-progress",
+                 "--expert", "cruise_speed=3.0:3.6", "--expert", "min_path_cells=4"]) == 0
+    data = minari.load_dataset("tt/fast-v0")
+    speeds = [m["expert"]["cruise_speed"] for m in data.storage.get_episode_metadata(range(3))]
+    assert all(3.0 <= v <= 3.6 for v in speeds)
+    config = data.storage.metadata["ditree"]["config"]
+    assert list(config["cruise_speed"]) == [3.0, 3.6] and config["min_path_cells"] == 4
+    assert list(config["lateral_accel"]) == list(ce.CarExpertConfig().lateral_accel)   # the rest as before
+
+
+@pytest.mark.parametrize("override, message", [
+    ("cruise_speed=3.6:1.0", "cruise_speed: low 3.6 > high 1.0"),
+    ("warp_speed=9", "NAME one of cruise_speed"),
+    ("cruise_speed", "NAME one of"),
+    ("cruise_speed=fast", "expected LOW:HIGH"),
+    ("cruise_speed=1:2:3", "expected LOW:HIGH"),
+    ("min_path_cells=2.5", "expected a whole number"),
+    ("lateral_accel=nan:4", "not a finite number"),
+    ("max_offset=0.4", "max_offset must be in"),
+])
+def test_bad_expert_overrides_are_named(override, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    assert main(["car", "--episodes", "2", "--expert", override, "--no-progress"]) == 1
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_stats_of_a_missing_dataset(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     assert main(["stats", "tt/none-v0"]) == 1

@@ -4,6 +4,8 @@ re-simulates exactly)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -371,6 +373,30 @@ def test_follow_rows_drive_with_a_uniform_share_of_the_action_offset(open_map):
         selection_radius=0.2, pruning_radius=0.1, follow_action_offset=[0.05]), shortcut_sampler=drive)
     with pytest.raises(ValueError, match="follow_action_offset has 1 entries"):
         bad.reset(open_map, Tree(open_map.start, open_map.action_dim))
+
+
+def test_shortcut_checkpoint_gives_the_rollouts_their_own_policy(open_map, tmp_path):
+    """``shortcut_checkpoint``: the shortcut and follow rollouts drive a policy of their own (here
+    the shipped one-maze flow), the tree keeps its sampler; the plan's paths stay exact. A file
+    that is not there, or a checkpoint of another robot, is refused by name."""
+    import torch
+
+    from planners.learning.sampler import default_checkpoint
+
+    torch.set_num_threads(1)
+    planner = make_planner("ditree-sst", shortcut_checkpoint="flow-onemaze", follow_share=0.5)
+    r = planner.plan(open_map, 1.5, 0)
+    assert r.success and r.extra["shortcut_batches"] > 0
+    _check_path(open_map, r)
+    rollout = planner._backbone("car").shortcut_sampler.policy
+    tree = planner.policy("car")
+    assert rollout is not tree and Path(rollout.checkpoint.path) == default_checkpoint("car", "flow-onemaze")
+    assert Path(tree.checkpoint.path) != Path(rollout.checkpoint.path)
+    assert make_planner("ditree-sst")._backbone("car").shortcut_sampler.policy is not rollout
+    with pytest.raises(ValueError, match="shortcut_checkpoint .* is not a file"):
+        make_planner("ditree-sst", shortcut_checkpoint=str(tmp_path / "none.pt"))
+    with pytest.raises(Exception, match="robot 'ant'"):
+        make_planner("ditree-sst", shortcut_checkpoint=str(default_checkpoint("ant")))._backbone("car")
 
 
 def test_path_waste_is_where_the_path_is_slower_than_its_average_pace():
