@@ -160,6 +160,10 @@ class DiTreeSSTConfig(DiTreeConfig):
                                          "can straighten and speed up a path the tree's policy "
                                          "found, while the tree keeps the policy that finds "
                                          "first paths fastest")
+    sst_checkpoint: str = param("", "the policy the tree's own policy expansions (the 1 - "
+                                    "uniform_share of them) drive with after the first "
+                                    "solution, with the tree's goal bias, edge and receding "
+                                    "horizon; '' the sampler that found the first solution")
     informed: bool | None = param(None, "SST's best-cost pruning with the maze's shortest route "
                                         "(a grid lower bound) instead of the straight line, and "
                                         "the active nodes that can no longer lead to a cheaper "
@@ -215,6 +219,7 @@ class DiTreeSSTConfig(DiTreeConfig):
         super().__post_init__()
         check_cost(self)
         check_file(self, "shortcut_checkpoint", policy_names())
+        check_file(self, "sst_checkpoint", policy_names())
         off = self.follow_action_offset
         if off is not None:
             try:
@@ -296,18 +301,22 @@ class DiTreeSSTBackbone(SSTBackbone):
         cfg: a :class:`DiTreeSSTConfig` with the robot's defaults resolved.
         shortcut_sampler: the flow-policy sampler the shortcuts roll out (its goal bias 0: the
             targets are chosen here), or None for no shortcutting.
+        sst_sampler: the sampler of the tree's policy expansions after the switch (None: the
+            tree's ``sampler`` throughout).
     """
 
-    def __init__(self, sampler, cfg: DiTreeSSTConfig, shortcut_sampler=None):
+    def __init__(self, sampler, cfg: DiTreeSSTConfig, shortcut_sampler=None, sst_sampler=None):
         cfg = with_fallbacks(cfg)
         check_guided_follows(cfg)
         edge = int(cfg.edge_steps or 64)
         self.mixture = MixtureSampler(sampler, UniformSampler(edge, edge, max(1, edge // 8)), 0.0)
+        self.tree_sampler, self.sst_sampler = sampler, sst_sampler
         self.inject_steps = int(cfg.inject_steps or max(1, edge // 8))
         super().__init__(cfg, sampler=self.mixture, implementation="ditree SST + flow policy")
         self.shortcut_sampler = shortcut_sampler if cfg.shortcut else None
 
     def reset(self, problem: PlanningProblem, tree) -> None:
+        self.mixture.first = self.tree_sampler   # the first solution's sampler again
         super().reset(problem, tree)
         self.sst_on = False
         self.mixture.fraction = 0.0   # the tree's own sampler alone until the switch
@@ -352,6 +361,8 @@ class DiTreeSSTBackbone(SSTBackbone):
         in which case it is deactivated (and deleted with its inactive ancestors once leaves)."""
         self.sst_on = True
         self.mixture.fraction = self.cfg.uniform_share
+        if self.sst_sampler is not None:
+            self.mixture.first = self.sst_sampler
         tree = self.tree
         ids = np.flatnonzero(tree.alive[:tree.count])
         ids = np.array([i for i in ids if self.nn.alive(int(i))], dtype=np.intp)
@@ -691,12 +702,20 @@ class DiTreeSST(DiTree):
 
     def _make_backbone(self, sampler, cfg: DiTreeSSTConfig, flow) -> DiTreeSSTBackbone:
         from .learning.sampler import FlowSampler, resolve_checkpoint
-        policy = flow.policy
-        if cfg.shortcut_checkpoint:
-            policy = resolve_checkpoint(flow.robot, cfg.shortcut_checkpoint, euler_steps=cfg.euler_steps)
-        shortcut = FlowSampler(policy=policy, robot=flow.robot, goal_bias=0.0,
+        policies = {"": flow.policy}
+
+        def policy(name: str):
+            if name not in policies:
+                policies[name] = resolve_checkpoint(flow.robot, name, euler_steps=cfg.euler_steps)
+            return policies[name]
+
+        shortcut = FlowSampler(policy=policy(cfg.shortcut_checkpoint), robot=flow.robot, goal_bias=0.0,
                                execute_steps=flow.execute_steps, edge_steps=flow.edge_steps)
-        return DiTreeSSTBackbone(sampler, cfg, shortcut)
+        sst = None
+        if cfg.sst_checkpoint:
+            sst = FlowSampler(policy=policy(cfg.sst_checkpoint), robot=flow.robot, goal_bias=flow.goal_bias,
+                              execute_steps=flow.execute_steps, edge_steps=flow.edge_steps)
+        return DiTreeSSTBackbone(sampler, cfg, shortcut, sst)
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
         result = super().plan(problem, budget_s, seed)

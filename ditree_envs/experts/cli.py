@@ -411,6 +411,8 @@ def run_ant(args: argparse.Namespace) -> int:
     from . import dataset as ds
     from .ant_expert import AntExpertConfig, generate_ant_dataset
 
+    if any(o.partition("=")[0].strip() == "action_noise" for o in args.expert):
+        raise CliError("--expert action_noise: the ant's action noise is --noise")
     config = expert_config(AntExpertConfig(), args.expert) if args.expert else None
     generated = args.families is not None
     maps = generated_meta = env = None

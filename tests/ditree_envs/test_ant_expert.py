@@ -136,7 +136,7 @@ def test_dataset_round_trip(tmp_path, monkeypatch, maze):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     dataset_id = "test/antmaze-expert-v0"
     rc = main(["ant", "--episodes", "3", "--seed", "2", "--dataset-id", dataset_id, "--max-steps", "120",
-               "--batch-size", "3", "--no-progress"])
+               "--batch-size", "3", "--no-progress", "--expert", "waypoint_noise=0.05"])
     assert rc == 0
     path = ds.datasets_root() / dataset_id
     assert "expert success" in (path / "stats" / "stats.txt").read_text()
@@ -145,6 +145,7 @@ def test_dataset_round_trip(tmp_path, monkeypatch, maze):
     assert data.total_episodes == 3
     meta = data.storage.metadata["ditree"]
     assert meta["robot"] == "ant" and meta["config"]["action_noise"] == 0.2
+    assert meta["config"]["waypoint_noise"] == 0.05   # --expert reached the generator
     for ep in data.iterate_episodes():
         obs = ep.observations
         T = len(ep.actions)
@@ -158,3 +159,5 @@ def test_dataset_round_trip(tmp_path, monkeypatch, maze):
     with pytest.raises(ds.DatasetExistsError):
         ae.generate_ant_dataset(1, seed=2, dataset_id=dataset_id, max_steps=20)
     assert main(["ant", "--episodes", "1", "--dataset-id", dataset_id, "--no-progress"]) == 1
+    assert main(["ant", "--episodes", "1", "--dataset-id", "test/other-v0", "--no-progress",
+                 "--expert", "action_noise=0.1"]) == 1   # that one is --noise

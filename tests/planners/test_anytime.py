@@ -375,11 +375,15 @@ def test_follow_rows_drive_with_a_uniform_share_of_the_action_offset(open_map):
         bad.reset(open_map, Tree(open_map.start, open_map.action_dim))
 
 
-def test_shortcut_checkpoint_gives_the_rollouts_their_own_policy(open_map, tmp_path):
+def test_shortcut_and_sst_checkpoints_give_rollouts_and_tree_their_own_policy(open_map, tmp_path):
     """``shortcut_checkpoint``: the shortcut and follow rollouts drive a policy of their own (here
-    the shipped one-maze flow), the tree keeps its sampler; the plan's paths stay exact. A file
-    that is not there, or a checkpoint of another robot, is refused by name."""
+    the shipped one-maze flow), the tree keeps its sampler; ``sst_checkpoint``: the tree's policy
+    expansions after the switch drive it, and the next plan starts with the tree's sampler
+    again. The plans' paths stay exact. A file that is not there, or a checkpoint of another
+    robot, is refused by name."""
     import torch
+
+    from planners.tree import Tree
 
     from planners.learning.sampler import default_checkpoint
 
@@ -393,8 +397,20 @@ def test_shortcut_checkpoint_gives_the_rollouts_their_own_policy(open_map, tmp_p
     assert rollout is not tree and Path(rollout.checkpoint.path) == default_checkpoint("car", "flow-onemaze")
     assert Path(tree.checkpoint.path) != Path(rollout.checkpoint.path)
     assert make_planner("ditree-sst")._backbone("car").shortcut_sampler.policy is not rollout
-    with pytest.raises(ValueError, match="shortcut_checkpoint .* is not a file"):
-        make_planner("ditree-sst", shortcut_checkpoint=str(tmp_path / "none.pt"))
+    # sst_checkpoint: the tree's policy expansions after the switch drive that policy
+    planner = make_planner("ditree-sst", sst_checkpoint="flow-onemaze", uniform_share=0.5)
+    backbone = planner._backbone("car")
+    r = planner.plan(open_map, 1.0, 1)
+    assert r.success and backbone.sst_on
+    _check_path(open_map, r)
+    assert backbone.mixture.first is backbone.sst_sampler
+    assert Path(backbone.sst_sampler.policy.checkpoint.path) == default_checkpoint("car", "flow-onemaze")
+    assert backbone.shortcut_sampler.policy is planner.policy("car")   # the shortcuts keep the tree's
+    backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+    assert backbone.mixture.first is backbone.tree_sampler and not backbone.sst_on
+    for name in ("shortcut_checkpoint", "sst_checkpoint"):
+        with pytest.raises(ValueError, match=f"{name} .* is not a file"):
+            make_planner("ditree-sst", **{name: str(tmp_path / "none.pt")})
     with pytest.raises(Exception, match="robot 'ant'"):
         make_planner("ditree-sst", shortcut_checkpoint=str(default_checkpoint("ant")))._backbone("car")
 
