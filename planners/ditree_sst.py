@@ -54,6 +54,10 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   the shortcut pass's time is a ledger (:class:`TimeShare`); after that many batches in a row
   that keep nothing its share halves, and a kept path or a cheaper path from the tree restores
   it, so a locally tight path hands its time back to the tree.
+* **Policies of their own** (``shortcut_checkpoint``, ``sst_checkpoint``; unset by default): the
+  shortcut and follow rollouts, and the tree's policy expansions after the switch, may drive
+  another policy than the one that found the first path (one trained on faster experts, say;
+  measured on the car's validation mazes and not adopted, docs/anytime.md).
 * ``anytime=False`` stops at the first solution (then ditree-sst is DiTree on SST's tree rules).
 
 Every improvement is recorded in ``PlanResult.cost_history`` (``[t, cost]``); ``extra`` counts the

@@ -527,4 +527,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # ``python -m``: run the package's copy of this module, whose CliError the lazily imported
+    # handlers raise (this copy, ``__main__``, has a CliError class of its own)
+    from ditree_envs.experts.cli import main as package_main
+
+    sys.exit(package_main())

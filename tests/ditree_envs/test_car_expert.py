@@ -213,6 +213,21 @@ def test_bad_expert_overrides_are_named(override, message, tmp_path, monkeypatch
     assert list(tmp_path.iterdir()) == []
 
 
+def test_python_dash_m_reports_errors_in_one_line(tmp_path):
+    """``python -m ditree_envs.experts.cli`` reports a bad argument as the entry point does: one
+    line and exit status 1, no traceback."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path)}
+    run = subprocess.run([sys.executable, "-m", "ditree_envs.experts.cli", "car", "--episodes", "2",
+                          "--expert", "cruise_speed=4:1", "--no-progress"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 1 and "Traceback" not in run.stderr
+    assert "cruise_speed: low 4.0 > high 1.0" in run.stderr
+
+
 def test_stats_of_a_missing_dataset(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     assert main(["stats", "tt/none-v0"]) == 1

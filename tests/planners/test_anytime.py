@@ -383,9 +383,8 @@ def test_shortcut_and_sst_checkpoints_give_rollouts_and_tree_their_own_policy(op
     robot, is refused by name."""
     import torch
 
-    from planners.tree import Tree
-
     from planners.learning.sampler import default_checkpoint
+    from planners.tree import Tree
 
     torch.set_num_threads(1)
     planner = make_planner("ditree-sst", shortcut_checkpoint="flow-onemaze", follow_share=0.5)
