@@ -23,7 +23,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 from ..maze import MapError, Maze
@@ -78,41 +78,42 @@ def _add_generation_args(p: argparse.ArgumentParser, robot: str, default_map: st
                    help="share of the episodes on --map (default 0: all on the generated maps)")
 
 
-def expert_config(default, overrides: list[str]):
+def expert_config(default, overrides: list[str], flags: dict[str, str] | None = None):
     """``default`` (an expert config dataclass) with ``--expert NAME=VALUE`` overrides applied: a
-    range field takes ``LOW:HIGH`` (or one number, a range of one value), a number field a
-    number. The result goes through the config's own checks, so a bad range is named there."""
-    import dataclasses
-
-    fields = {f.name: getattr(default, f.name) for f in dataclasses.fields(default)}
+    range field takes ``LOW:HIGH`` (or one number, a range of one value), a count (an int, or an
+    optional one that defaults to None) a whole number, any other field a number. ``flags`` names
+    the fields a flag of their own sets (``{"action_noise": "--noise"}``), which ``--expert`` may
+    not. The result goes through the config's own checks, so a bad range is named there."""
+    current = {f.name: getattr(default, f.name) for f in fields(default)}
     changes = {}
     for item in overrides:
         name, sep, text = item.partition("=")
         name = name.strip()
-        if not sep or name not in fields:
-            raise CliError(f"--expert {item!r}: expected NAME=VALUE with NAME one of {', '.join(fields)}")
-        current = fields[name]
-        if isinstance(current, bool):
+        if not sep or name not in current:
+            raise CliError(f"--expert {item!r}: expected NAME=VALUE with NAME one of {', '.join(current)}")
+        if name in (flags or {}):
+            raise CliError(f"--expert {name}: set it with {flags[name]}")
+        value = current[name]
+        if isinstance(value, bool):
             raise CliError(f"--expert {name}: a flag, not settable here")
+        kind = ("range" if isinstance(value, tuple)
+                else "count" if isinstance(value, int) or value is None else "number")
         try:
-            if isinstance(current, tuple):
+            if kind == "range":
                 parts = [float(v) for v in text.split(":")]
                 if len(parts) not in (1, 2):
                     raise ValueError
-                value = (parts[0], parts[-1])
-            elif isinstance(current, int) or current is None:   # None: an optional count
-                value = int(text)
+                new = (parts[0], parts[-1])
             else:
-                value = float(text)
+                new = int(text) if kind == "count" else float(text)
         except ValueError:
-            want = ("LOW:HIGH (two numbers)" if isinstance(current, tuple)
-                    else "a whole number" if isinstance(current, int) or current is None else "a number")
-            raise CliError(f"--expert {name}={text!r}: expected {want}") from None
-        if not all(math.isfinite(v) for v in (value if isinstance(value, tuple) else (value,))):
+            want = {"range": "LOW:HIGH (two numbers)", "count": "a whole number", "number": "a number"}
+            raise CliError(f"--expert {name}={text!r}: expected {want[kind]}") from None
+        if not all(math.isfinite(v) for v in (new if kind == "range" else (new,))):
             raise CliError(f"--expert {name}={text!r}: not a finite number")
-        changes[name] = value
+        changes[name] = new
     try:
-        return dataclasses.replace(default, **changes)
+        return replace(default, **changes)
     except ValueError as exc:
         raise CliError(f"--expert: {exc}") from None
 
@@ -411,9 +412,8 @@ def run_ant(args: argparse.Namespace) -> int:
     from . import dataset as ds
     from .ant_expert import AntExpertConfig, generate_ant_dataset
 
-    if any(o.partition("=")[0].strip() == "action_noise" for o in args.expert):
-        raise CliError("--expert action_noise: the ant's action noise is --noise")
-    config = expert_config(AntExpertConfig(), args.expert) if args.expert else None
+    config = (expert_config(AntExpertConfig(), args.expert, flags={"action_noise": "--noise"})
+              if args.expert else None)
     generated = args.families is not None
     maps = generated_meta = env = None
     dataset_id = args.dataset_id
