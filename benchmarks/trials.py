@@ -84,10 +84,12 @@ def trial_seed(scenario: str, trial: int) -> int:
     return zlib.crc32(f"{scenario}#{trial}".encode()) & 0x7FFFFFFF
 
 
-def interleaved(robot: str, variants: Mapping[str, tuple[str, dict]], scenarios, seeds: int):
+def interleaved(robot: str, variants: Mapping[str, tuple[str, dict]], scenarios, seeds: int,
+                first_seed: int = 0):
     """Planner variants interleaved trial by trial, for tuning tools that plan in one process:
     yields ``(label, planner, scenario, k, seed, problem)`` for every scenario, seed index ``k``
-    and variant, the planner prepared on its problem (one thread; every variant plans the same
+    (``first_seed`` to ``first_seed + seeds - 1``: two processes can split the seeds) and
+    variant, the planner prepared on its problem (one thread; every variant plans the same
     queries with the same seeds)."""
     import torch
 
@@ -96,7 +98,7 @@ def interleaved(robot: str, variants: Mapping[str, tuple[str, dict]], scenarios,
     torch.set_num_threads(1)
     planners = {label: make_planner(name, **params) for label, (name, params) in variants.items()}
     for sc in scenarios:
-        for k in range(seeds):
+        for k in range(first_seed, first_seed + seeds):
             seed = trial_seed(sc.name, k)
             for label, planner in planners.items():
                 problem = make_problem(robot, sc, seed=seed)

@@ -30,12 +30,13 @@ def best_at(history: list, t: float) -> float:
 
 
 def run_variants(robot: str, variants: dict[str, tuple[str, dict]], scenarios, seeds: int,
-                 budget: float) -> dict[str, list[dict]]:
+                 budget: float, first_seed: int = 0) -> dict[str, list[dict]]:
     """Plan every (scenario, seed) with every variant; one row per trial and variant."""
     from benchmarks.trials import interleaved
 
     out: dict[str, list[dict]] = defaultdict(list)
-    for label, planner, sc, _k, seed, problem in interleaved(robot, variants, scenarios, seeds):
+    for label, planner, sc, _k, seed, problem in interleaved(robot, variants, scenarios, seeds,
+                                                                     first_seed):
         r = planner.plan(problem, budget, seed)
         history = [list(map(float, h)) for h in r.cost_history]
         if r.success and not history:  # a planner that stops at its first solution
@@ -83,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variant", action="append", default=[], required=True,
                    metavar="LABEL=PLANNER[,KEY=VALUE...]", help="a planner and settings (repeatable)")
     p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="the first seed index (seed indices first..first+seeds-1), so that two "
+                        "processes can split the seeds of one comparison")
     p.add_argument("--budget", type=float, default=10.0)
     p.add_argument("--at", type=float, action="append", default=[],
                    help="report the best cost at these times too (default 1 s and the budget)")
@@ -90,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="more scenarios (validation maps only), e.g. a generated validation split")
     p.add_argument("--no-builtin", action="store_true", help="skip the robot's validation scenarios")
     args = p.parse_args(argv)
-    if args.seeds < 1 or not args.budget > 0:
-        p.error("--seeds must be >= 1 and --budget > 0")
+    if args.seeds < 1 or not args.budget > 0 or args.first_seed < 0:
+        p.error("--seeds must be >= 1, --first-seed >= 0 and --budget > 0")
 
     import onnxruntime  # noqa: F401  (imported before torch could be)
 
@@ -107,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         p.error(str(exc))
     at = sorted(set(args.at or [1.0]) | {args.budget})
-    results = run_variants(args.robot, variants, scenarios, args.seeds, args.budget)
+    results = run_variants(args.robot, variants, scenarios, args.seeds, args.budget,
+                           args.first_seed)
     print(f"\n{args.robot}, {len(scenarios)} scenarios x {args.seeds} seeds, budget {args.budget:g} s, "
           "one thread, variants interleaved trial by trial; medians over seeds")
     for label, rows in results.items():

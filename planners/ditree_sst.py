@@ -151,6 +151,15 @@ class DiTreeSSTConfig(DiTreeConfig):
                                                    "or guide_pool); the rest start at uniform "
                                                    "path states; None: the robot's default (0 "
                                                    "where it has none)")
+    follow_clone: bool | None = param(None, "a follow batch as a beam: after every edge each row "
+                                            "that stopped (a collision, behind the path's "
+                                            "schedule, strayed, too late) is replaced by a copy "
+                                            "of a row still at least level with the path (state, "
+                                            "actions so far and start; the better half by lead, "
+                                            "in turn), which then draws its own policy samples, "
+                                            "so a good start compounds instead of one row having "
+                                            "to beat the whole tail alone; None: the robot's "
+                                            "default (off where it has none)")
     follow_action_offset: tuple[float, ...] | None = param(
         None, "the largest constant offset added to a follow rollout's policy actions, one "
               "entry per action coordinate as a fraction of its range; each row draws a "
@@ -239,7 +248,7 @@ class DiTreeSSTConfig(DiTreeConfig):
 #: The values of the per-robot shares for a robot whose registry entry has none.
 FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
              "follow_guide_share": 0.0, "perturb_share": 0.0, "follow_waste_share": 0.0,
-             "follow_action_offset": (), "informed": False}
+             "follow_action_offset": (), "informed": False, "follow_clone": False}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
@@ -336,7 +345,7 @@ class DiTreeSSTBackbone(SSTBackbone):
         self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
                                "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
                                "nodes_injected": 0, "perturb_batches": 0, "perturbs_kept": 0,
-                               "waste_starts": 0}
+                               "waste_starts": 0, "follow_clones": 0}
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -639,6 +648,17 @@ class DiTreeSSTBackbone(SSTBackbone):
                 alive[k] = (fb == E and d.min() <= L and taken[k] <= reached[k] - start_i[k] + E
                             and start_i[k] + taken[k] < best_steps)
             state[rows], prev[rows] = traj[:, -1], edges.actions[:, -1]
+            if cfg.follow_clone:
+                at = np.minimum(start_i + taken, T)   # the path index level in time with each row
+                lead = (to_go_path[at] - to_go) if guided else (reached - start_i - taken)
+                for d, s in clone_rows(alive, lead, keep=best_row):
+                    start_i[d], taken[d], reached[d] = start_i[s], taken[s], reached[s]
+                    state[d], prev[d], chunks[d], alive[d] = state[s], prev[s], list(chunks[s]), True
+                    if guided:
+                        to_go[d] = to_go[s]
+                    if offset is not None:
+                        offset[d] = offset[s]
+                    self.shortcut_stats["follow_clones"] += 1
         if best_row < 0:
             return None
         i = int(start_i[best_row])
@@ -659,6 +679,20 @@ class DiTreeSSTBackbone(SSTBackbone):
             start[:n] = rng.choice(T - 1, size=n, p=w / w.sum())
             self.shortcut_stats["waste_starts"] += n
         return start
+
+
+def clone_rows(alive: np.ndarray, lead: np.ndarray, keep: int = -1) -> list[tuple[int, int]]:
+    """The ``(dead, source)`` pairs of a follow beam's resampling step: every row that is not
+    ``alive`` (except ``keep``, the row whose actions hold the best arrival so far) takes the
+    place of a live row whose ``lead`` on the path's schedule is at least 0, from the better
+    half of those by lead (at least one), in turn from the best. No pairs when no live row is
+    level with the path."""
+    live = np.flatnonzero(alive & (lead >= 0))
+    dead = [int(d) for d in np.flatnonzero(~alive) if d != keep]
+    if not len(live) or not dead:
+        return []
+    best = live[np.argsort(-lead[live], kind="stable")][:max(1, -(-len(live) // 2))]
+    return [(d, int(best[i % len(best)])) for i, d in enumerate(dead)]
 
 
 def path_waste(to_go: np.ndarray, arc: np.ndarray, lookahead_m: float) -> np.ndarray:

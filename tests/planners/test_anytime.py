@@ -224,6 +224,55 @@ def test_follow_drives_the_tail_anew_and_keeps_only_valid_cheaper_paths(open_map
         make_planner("ditree-sst", follow_share=2.0)
 
 
+def test_clone_rows_refills_a_beam_from_the_better_half_of_the_rows_level_with_the_path():
+    from planners.ditree_sst import clone_rows
+
+    alive = np.array([True, False, True, False, False, True])
+    lead = np.array([5, 0, -3, 0, 0, 2])
+    assert clone_rows(alive, lead, keep=3) == [(1, 0), (4, 0)]   # row 3 holds the best arrival
+    assert clone_rows(np.array([True, True, True, False]), np.array([1, 3, 2, 0])) == [(3, 1)]
+    two = clone_rows(np.array([True, True, True, True, False, False, False]),
+                     np.array([4.0, 1.0, 3.0, 2.0, 0, 0, 0]))
+    assert two == [(4, 0), (5, 2), (6, 0)]                       # the better half, in turn
+    assert clone_rows(np.array([True, False]), np.array([-1, 0])) == []   # none level with the path
+    assert clone_rows(np.array([True, True]), np.array([1, 2])) == []     # none stopped
+    assert clone_rows(np.array([True, False]), np.array([np.nan, 0.0])) == []   # unknown lead
+
+
+def test_a_follow_beam_replaces_stopped_rows_with_copies_of_rows_ahead(open_map):
+    """The path that waits 50 steps first: rows started while it waits drive the solution ahead
+    of the path's schedule, rows started while it moves fall behind or collide and, with
+    ``follow_clone``, are replaced by copies of the former. The kept path is valid, cheaper and
+    exactly what its actions give, and no dearer than the one the rows find alone."""
+    from planners.ditree_sst import DiTreeSSTBackbone, DiTreeSSTConfig
+    from planners.tree import Tree
+
+    solution = make_planner("sst", implementation="ditree").plan(open_map, 2.0, 0)
+    assert solution.success
+    detour = np.concatenate([np.zeros((50, open_map.action_dim)), solution.actions])
+    cost = len(detour) * open_map.dt
+    kept = {}
+    for clone in (False, True):
+        cfg = DiTreeSSTConfig(selection_radius=0.2, pruning_radius=0.1, shortcut_batch=16,
+                              follow_share=1.0, follow_lookahead_m=1.0, follow_clone=clone)
+        drive = _Drive(solution.actions, 16)
+        backbone = DiTreeSSTBackbone(UniformSampler(64), cfg, shortcut_sampler=drive)
+        backbone.reset(open_map, Tree(open_map.start, open_map.action_dim))
+        rng = np.random.default_rng(1)
+        drive.restart()
+        better = backbone.improve(detour, cost, rng, Deadline(10.0))
+        assert (backbone.shortcut_stats["follow_clones"] > 0) == clone
+        if better is not None:
+            actions, new_cost = better
+            assert new_cost < cost and new_cost == pytest.approx(len(actions) * open_map.dt)
+            replay = open_map.propagate(open_map.start[None], actions[None])[0]
+            assert open_map.is_valid(replay).all() and open_map.goal_reached(replay[-1:])[0]
+            kept[clone] = new_cost
+    assert True in kept and kept[True] <= kept.get(False, cost) + 1e-9
+    with pytest.raises(ValueError, match="follow_clone"):
+        make_planner("ditree-sst", follow_clone="often")
+
+
 def test_an_improved_path_joins_the_tree_as_a_chain_of_exact_nodes(open_map):
     """With ``inject`` (the default) a kept splice enters the tree, a node every ``inject_steps``
     steps: the chain's goal node costs what the new path costs and its actions are the path's, so
