@@ -45,8 +45,8 @@ def policy_obs(states: np.ndarray) -> np.ndarray:
 #: by the 4 m cells, DiTree's chosen on the ant's validation scenarios (docs/planners.md; its map
 #: heuristic, guide_pool and guide_lookahead_m, on those and a generated validation split:
 #: docs/speed.md, section 7; ditree-sst inherits it, docs/anytime.md), ditree-sst's shares and
-#: following (half of it along the map heuristic's route) on them too (docs/anytime.md), DP's
-#: the paper's.
+#: following (half of it along the map heuristic's route, half of its rows started where the
+#: path is slow, each batch a beam of clones) on them too (docs/anytime.md), DP's the paper's.
 PLANNER_DEFAULTS = {
     "rrt": {"min_steps": 2, "max_steps": 20},
     "sst": {"min_steps": 2, "max_steps": 20, "selection_radius": 0.8, "pruning_radius": 0.4},
@@ -54,7 +54,7 @@ PLANNER_DEFAULTS = {
                "batch_size": 8, "proposal": "policy", "guide_pool": 16, "guide_lookahead_m": 8.0},
     "ditree-sst": {"selection_radius": 0.8, "pruning_radius": 0.4, "uniform_share": 0.0,
                    "shortcut_share": 0.5, "follow_share": 1.0, "follow_lookahead_m": 12.0,
-                   "follow_guide_share": 0.5, "follow_waste_share": 0.5},
+                   "follow_guide_share": 0.5, "follow_waste_share": 0.5, "follow_clone": True},
     "dp": {"execute_steps": 2, "max_steps": 1000},
 }
 
