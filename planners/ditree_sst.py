@@ -585,7 +585,12 @@ class DiTreeSSTBackbone(SSTBackbone):
 
         ``guided`` rows aim at the map heuristic's subgoals instead (the maze's shortest route to
         the goal, which the path may not take), and stop at a collision, once they can no longer
-        arrive sooner, or after an edge that brought them no nearer the goal along that route."""
+        arrive sooner, or after an edge that brought them no nearer the goal along that route.
+
+        With ``follow_clone`` the batch is a beam: after every edge the rows that stopped restart
+        as copies of rows ahead of the path's schedule (:func:`clone_rows`; the lead is in steps,
+        or for guided rows in metres of the route nearer the goal than the path was after as
+        many steps)."""
         problem, cfg = self.problem, self.cfg
         path = self._path_states(actions)
         T, K, E = len(actions), cfg.shortcut_batch, self.shortcut_sampler.edge_steps
@@ -688,10 +693,11 @@ class DiTreeSSTBackbone(SSTBackbone):
 def clone_rows(alive: np.ndarray, lead: np.ndarray, keep: int = -1) -> list[tuple[int, int]]:
     """The ``(dead, source)`` pairs of a follow beam's resampling step: every row that is not
     ``alive`` (except ``keep``, the row whose actions hold the best arrival so far) takes the
-    place of a live row whose ``lead`` on the path's schedule is at least 0, from the better
-    half of those by lead (at least one), in turn from the best. No pairs when no live row is
-    level with the path."""
-    live = np.flatnonzero(alive & (lead >= 0))
+    place of a live row whose ``lead`` on the path's schedule is finite and at least 0, from the
+    better half of those by lead (at least one), in turn from the best. No pairs when no live
+    row is level with the path (a lead the map heuristic cannot tell, infinite or NaN, is no
+    lead)."""
+    live = np.flatnonzero(alive & np.isfinite(lead) & (lead >= 0))
     dead = [int(d) for d in np.flatnonzero(~alive) if d != keep]
     if not len(live) or not dead:
         return []

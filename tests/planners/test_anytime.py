@@ -237,6 +237,7 @@ def test_clone_rows_refills_a_beam_from_the_better_half_of_the_rows_level_with_t
     assert clone_rows(np.array([True, False]), np.array([-1, 0])) == []   # none level with the path
     assert clone_rows(np.array([True, True]), np.array([1, 2])) == []     # none stopped
     assert clone_rows(np.array([True, False]), np.array([np.nan, 0.0])) == []   # unknown lead
+    assert clone_rows(np.array([True, True, False]), np.array([np.inf, 1.0, 0.0])) == [(2, 1)]
 
 
 def test_a_follow_beam_replaces_stopped_rows_with_copies_of_rows_ahead(open_map):
