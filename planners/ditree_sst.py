@@ -658,8 +658,10 @@ class DiTreeSSTBackbone(SSTBackbone):
                             and start_i[k] + taken[k] < best_steps)
             state[rows], prev[rows] = traj[:, -1], edges.actions[:, -1]
             if cfg.follow_clone:
-                at = np.minimum(start_i + taken, T)   # the path index level in time with each row
-                lead = (to_go_path[at] - to_go) if guided else (reached - start_i - taken)
+                # steps ahead of the path's schedule; guided: metres of route nearer the goal than
+                # the path was after as many steps
+                lead = (to_go_path[np.minimum(start_i + taken, T)] - to_go if guided
+                        else reached - start_i - taken)
                 for d, s in clone_rows(alive, lead, keep=best_row):
                     start_i[d], taken[d], reached[d] = start_i[s], taken[s], reached[s]
                     state[d], prev[d], chunks[d], alive[d] = state[s], prev[s], list(chunks[s]), True
@@ -757,12 +759,12 @@ class DiTreeSST(DiTree):
                 policies[name] = resolve_checkpoint(flow.robot, name, euler_steps=cfg.euler_steps)
             return policies[name]
 
-        shortcut = FlowSampler(policy=policy(cfg.shortcut_checkpoint), robot=flow.robot, goal_bias=0.0,
+        def like_flow(name: str, goal_bias: float) -> FlowSampler:   # the tree's edges, another policy
+            return FlowSampler(policy=policy(name), robot=flow.robot, goal_bias=goal_bias,
                                execute_steps=flow.execute_steps, edge_steps=flow.edge_steps)
-        sst = None
-        if cfg.sst_checkpoint:
-            sst = FlowSampler(policy=policy(cfg.sst_checkpoint), robot=flow.robot, goal_bias=flow.goal_bias,
-                              execute_steps=flow.execute_steps, edge_steps=flow.edge_steps)
+
+        shortcut = like_flow(cfg.shortcut_checkpoint, 0.0)   # the shortcuts choose their own targets
+        sst = like_flow(cfg.sst_checkpoint, flow.goal_bias) if cfg.sst_checkpoint else None
         return DiTreeSSTBackbone(sampler, cfg, shortcut, sst)
 
     def plan(self, problem: PlanningProblem, budget_s: float, seed: int) -> PlanResult:
