@@ -27,7 +27,8 @@ PLANNER_DEFAULTS = {
     "ditree": {"edge_steps": 64, "execute_steps": 16, "keep_valid_prefix": False, "max_failures": 2,
                "batch_size": 16, "proposal": "adaptive"},
     "ditree-sst": {"selection_radius": 1.0, "pruning_radius": 0.1, "uniform_share": 1.0,
-                   "shortcut_share": 0.25, "follow_share": 0.5, "follow_lookahead_m": 1.0},
+                   "shortcut_share": 0.25, "follow_share": 0.5, "follow_lookahead_m": 1.0,
+                   "follow_clone": True},
     "dp": {"execute_steps": 8, "max_steps": 4000},
 }
 
