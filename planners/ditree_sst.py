@@ -41,7 +41,7 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   ``follow_waste_share`` that share of each batch's rows starts where the path is slow against
   the map heuristic (it takes more steps per metre of the shortest route over the next
   ``follow_lookahead_m`` than on average), not at uniformly drawn path states.
-* **Follow batches as beams** (``follow_clone``; the ant's default): after every edge, a row
+* **Follow batches as beams** (``follow_clone``; the car's and the ant's default): after every edge, a row
   that stopped restarts as a copy of a row still ahead of the path's schedule
   (:func:`clone_rows`), so a good stretch is kept and built on instead of one row having to beat
   the whole tail alone.
