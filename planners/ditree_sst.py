@@ -53,6 +53,12 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   steps of a path that is tight for both the tree's and the policy's edges. With
   ``perturb_patience`` it only starts after that many batches in a row kept nothing, and stops
   again at the next improvement.
+* **Optimising the path's own actions** (``optimise_share`` of the shortcut batches): a window
+  of the best path's actions is handed to the local optimiser of :mod:`planners.local_opt`,
+  which drives it in 2-8 % fewer steps to the same state (or into the goal) by
+  Levenberg-Marquardt on the robot's dynamics and clearance (:meth:`SSTBackbone._optimise`);
+  no learned part, so ``sst`` has the same pass. With ``optimise_patience`` it only runs after
+  that many batches in a row kept nothing.
 * **A share that follows the pay-off** (``shortcut_patience``; off by default: it did not pay
   on the car's validation mazes):
   the shortcut pass's time is a ledger (:class:`TimeShare`); after that many batches in a row
@@ -85,7 +91,7 @@ from .checks import Ranges, check_file, policy_names
 from .ditree import DiTree, DiTreeConfig
 from .nn import NearestNeighbors
 from .samplers import MixtureSampler, UniformSampler, draw_edges
-from .sst import SSTBackbone, check_cost
+from .sst import SSTBackbone, TimeShare, check_cost
 from .tree import RRTBackbone
 
 
@@ -214,6 +220,20 @@ class DiTreeSSTConfig(DiTreeConfig):
     perturb_sigma: float = param(0.05, "standard deviation of a perturbation's offset, as a "
                                        "fraction of each action's range")
     perturb_window: int = param(64, "the longest window of env steps a perturbation offsets")
+    optimise_share: float | None = param(None, "share of the shortcut pass's batches that hand a "
+                                               "window of the best path's own actions to a local "
+                                               "optimiser instead (planners/local_opt.py: the "
+                                               "window driven in 2-8 % fewer steps to the same "
+                                               "state, or into the goal, by Levenberg-Marquardt "
+                                               "on the robot's dynamics and clearance; no "
+                                               "learned part); needs cheap batched propagation; "
+                                               "None: the robot's default (0 where it has none)")
+    optimise_patience: int = param(0, "optimisations only after this many shortcut, follow or "
+                                      "optimisation batches in a row that kept no path (as "
+                                      "perturb_patience); 0: optimise_share of the batches at "
+                                      "any time")
+    optimise_window: int = param(64, "the longest window of env steps one optimisation replaces")
+    optimise_iters: int = param(25, "Levenberg-Marquardt iterations per optimisation")
     shortcut_patience: int = param(0, "shortcut or follow batches in a row that keep no path "
                                       "before the shortcut share halves (to no less than "
                                       "1/16 of shortcut_share); a kept path, or a cheaper one "
@@ -230,7 +250,9 @@ class DiTreeSSTConfig(DiTreeConfig):
                                 "inject_steps": (0, None), "shortcut_patience": (0, None),
                                 "perturb_share": (0.0, 1.0), "perturb_batch": (1, None),
                                 "perturb_patience": (0, None),
-                                "perturb_sigma": (0.0, None), "perturb_window": (1, None)}
+                                "perturb_sigma": (0.0, None), "perturb_window": (1, None),
+                                "optimise_share": (0.0, 1.0), "optimise_window": (2, None),
+                                "optimise_iters": (1, None), "optimise_patience": (0, None)}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -252,7 +274,8 @@ class DiTreeSSTConfig(DiTreeConfig):
 #: The values of the per-robot shares for a robot whose registry entry has none.
 FALLBACKS = {"follow_share": 0.0, "uniform_share": 1.0, "shortcut_share": 0.25, "inject": False,
              "follow_guide_share": 0.0, "perturb_share": 0.0, "follow_waste_share": 0.0,
-             "follow_action_offset": (), "informed": False, "follow_clone": False}
+             "follow_action_offset": (), "informed": False, "follow_clone": False,
+             "optimise_share": 0.0}
 
 
 def with_fallbacks(cfg: DiTreeSSTConfig) -> DiTreeSSTConfig:
@@ -271,43 +294,6 @@ def check_guided_follows(cfg: DiTreeSSTConfig) -> None:
         raise ValueError(f"follow_waste_share={cfg.follow_waste_share} measures the path against "
                          "the map heuristic: set guide_lookahead_m > 0 or guide_pool > 0 (or "
                          "follow_waste_share=0)")
-
-
-class TimeShare:
-    """The share of the improving phase's time one pass may take, kept as a ledger: the time it
-    may have spent grows by ``share`` times the time that passes, and it runs while what it has
-    spent is within that. With ``patience`` > 0 the share halves (to no less than ``floor`` times
-    its start) after that many runs in a row that kept nothing, and returns to its start at
-    :meth:`restore`: shortcuts pay after a new path and stop paying once it is locally tight,
-    when the tree should have the time."""
-
-    def __init__(self, share: float, patience: int = 0, floor: float = 1 / 16):
-        self.start_share, self.share = float(share), float(share)
-        self.patience, self.min_share = int(patience), float(share) * floor
-        self.allowed = self.spent = 0.0
-        self.misses = self.halvings = 0
-        self._last: float | None = None
-
-    def may_run(self, now: float) -> bool:
-        """Whether the pass may run at elapsed time ``now`` (the first call starts the clock)."""
-        if self._last is not None:
-            self.allowed += self.share * (now - self._last)
-        self._last = now
-        return self.spent <= self.allowed
-
-    def ran(self, seconds: float, kept: bool) -> None:
-        """Book one run: its time, and whether it kept a path."""
-        self.spent += seconds
-        if kept:
-            self.restore()
-            return
-        self.misses += 1
-        if self.patience and self.misses >= self.patience and self.share > self.min_share:
-            self.share, self.misses = max(self.share / 2, self.min_share), 0
-            self.halvings += 1
-
-    def restore(self) -> None:
-        self.share, self.misses = self.start_share, 0
 
 
 class DiTreeSSTBackbone(SSTBackbone):
@@ -339,17 +325,16 @@ class DiTreeSSTBackbone(SSTBackbone):
         self.mixture.fraction = 0.0   # the tree's own sampler alone until the switch
         if self.cfg.sst_from_start:
             self.switch_to_sst()
-        self._path_of: np.ndarray | None = None   # the actions whose states self._path holds
         off = self.cfg.follow_action_offset
         if off and len(off) != problem.action_dim:
             raise ValueError(f"follow_action_offset has {len(off)} entries; the robot's actions "
                              f"have {problem.action_dim} coordinates")
         self.time_share = TimeShare(self.cfg.shortcut_share, self.cfg.shortcut_patience)
         self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
-        self.shortcut_stats = {"shortcut_batches": 0, "shortcut_candidates": 0, "shortcuts_kept": 0,
-                               "follow_batches": 0, "follows_kept": 0, "guided_follows": 0,
-                               "nodes_injected": 0, "perturb_batches": 0, "perturbs_kept": 0,
-                               "waste_starts": 0, "follow_clones": 0}
+        self.shortcut_stats.update({"shortcut_batches": 0, "shortcut_candidates": 0,
+                                    "shortcuts_kept": 0, "follow_batches": 0, "follows_kept": 0,
+                                    "guided_follows": 0, "nodes_injected": 0, "perturb_batches": 0,
+                                    "perturbs_kept": 0, "waste_starts": 0, "follow_clones": 0})
 
     def stop_on_goal(self) -> bool:
         return not self.cfg.anytime
@@ -405,11 +390,6 @@ class DiTreeSSTBackbone(SSTBackbone):
         if self.sst_on:   # DiTree's rules keep every node until the switch
             super().solution_improved()
 
-    def path_cost(self, states: np.ndarray, actions: np.ndarray) -> float:
-        """The cost of a path or of a stretch of one (``states[T+1]``, ``actions[T]``), by the
-        tree's own :meth:`edge_cost`."""
-        return float(self.edge_cost(np.asarray(len(actions)), self.problem.path_length(states)))
-
     def improve(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
                 deadline: Deadline):
         if not self.sst_on:
@@ -425,10 +405,15 @@ class DiTreeSSTBackbone(SSTBackbone):
         t0, better = time.perf_counter(), None
         try:
             share, p = self.cfg.follow_share, self.cfg.perturb_share  # never None: with_fallbacks
+            o = self.cfg.optimise_share
             if ledger.misses < self.cfg.perturb_patience:
                 p = 0.0   # the policy's batches have not stopped paying yet
+            if ledger.misses < self.cfg.optimise_patience:
+                o = 0.0
             if p > 0 and (p >= 1 or rng.random() < p):   # no draw when never or always
                 better = self._perturb(actions, cost, rng)
+            elif o > 0 and (o >= 1 or rng.random() < o):
+                better = self._optimise(actions, cost, rng, deadline)
             elif share > 0 and (share >= 1 or rng.random() < share):
                 g = self.cfg.follow_guide_share
                 guided = g > 0 and (g >= 1 or rng.random() < g)
@@ -459,12 +444,6 @@ class DiTreeSSTBackbone(SSTBackbone):
             if node >= 0:
                 self.shortcut_stats["nodes_injected"] += 1
                 parent, lo = node, hi
-
-    def _path_states(self, actions: np.ndarray) -> np.ndarray:
-        if self._path_of is not actions:
-            self._path = self.problem.propagate(self.problem.start[None], actions[None])[0]
-            self._path_of = actions
-        return self._path
 
     def _shortcut(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
                   deadline: Deadline):
@@ -553,24 +532,6 @@ class DiTreeSSTBackbone(SSTBackbone):
                                 new[k, :fg[k] + 1]) for k in rows]
         k = int(rows[int(np.argmin(costs))])
         return self._accept(new[k, :fg[k] + 1], cost, "perturbs_kept")
-
-    def _accept(self, new: np.ndarray, cost: float, counter: str):
-        """``new`` actions re-simulated from the start, cut at their first goal state: ``(actions,
-        cost)`` when that path is valid and cheaper than ``cost``, else None."""
-        problem = self.problem
-        states = problem.propagate(problem.start[None], new[None])[0]
-        hit = np.flatnonzero(problem.goal_reached(states[1:]))
-        if not len(hit):
-            return None
-        new, states = new[:hit[0] + 1], states[:hit[0] + 2]
-        if not problem.is_valid(states).all():
-            return None
-        c = self.path_cost(states, new)
-        if c >= cost:
-            return None
-        self.shortcut_stats[counter] += 1
-        self._path, self._path_of = states, new
-        return new, c
 
     def _follow(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
                 deadline: Deadline, guided: bool = False):

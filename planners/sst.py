@@ -30,10 +30,14 @@ planar length (the default) or its duration. By default the search stops at the 
 and records each improvement in ``PlanResult.cost_history``.
 
 :class:`SSTBackbone` takes any action sampler: :mod:`planners.ditree_sst` runs it with DiTree's.
+With ``optimise_share`` > 0 an anytime run also spends that share of its time after the first
+solution on the local optimiser of :mod:`planners.local_opt` (windows of the best path's own
+actions driven in fewer steps); 0, the default, is SST as published.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -41,9 +45,10 @@ import numpy as np
 
 from ditree_envs.problem import PlanningProblem
 
-from .base import COST_METRICS, PlanResult, param, resolve_robot_defaults
+from .base import COST_METRICS, Deadline, PlanResult, param, resolve_robot_defaults
 from .checks import Ranges
 from .guide import GeodesicGuide, footprint_radius
+from .local_opt import shorten_window
 from .nn import NearestNeighbors
 from .ompl_rrt import check_durations
 from .samplers import UniformSampler
@@ -74,13 +79,23 @@ class SSTConfig(BackboneConfig):
                                   "the goal, and each time the best cost drops the active nodes "
                                   "that can no longer lead to a cheaper solution are retired "
                                   "(the project's SST only)")
+    optimise_share: float = param(0.0, "share of the time after the first solution spent "
+                                       "optimising windows of the best path's own actions "
+                                       "(planners/local_opt.py: a window driven in 2-8 % fewer "
+                                       "steps to the same state, or into the goal, by "
+                                       "Levenberg-Marquardt on the robot's dynamics and "
+                                       "clearance; the project's SST only; 0: none, SST as "
+                                       "published)")
+    optimise_window: int = param(64, "the longest window of env steps one optimisation replaces")
+    optimise_iters: int = param(25, "Levenberg-Marquardt iterations per optimisation")
     implementation: str = param("auto", "'auto': OMPL's control.SST when the installed OMPL can "
                                         "construct it, else the project's; 'ditree': always the "
                                         "project's")
 
     RANGES: ClassVar[Ranges] = {**BackboneConfig.RANGES, "selection_radius": (0.0, None),
                                 "pruning_radius": (0.0, None), "min_steps": (0, None),
-                                "max_steps": (0, None)}
+                                "max_steps": (0, None), "optimise_share": (0.0, 1.0),
+                                "optimise_window": (2, None), "optimise_iters": (1, None)}
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -92,12 +107,53 @@ def check_cost(cfg) -> None:
         raise ValueError(f"cost must be one of {', '.join(COST_METRICS)}, got {cfg.cost!r}")
 
 
+class TimeShare:
+    """The share of the improving phase's time one pass may take, kept as a ledger: the time it
+    may have spent grows by ``share`` times the time that passes, and it runs while what it has
+    spent is within that. With ``patience`` > 0 the share halves (to no less than ``floor`` times
+    its start) after that many runs in a row that kept nothing, and returns to its start at
+    :meth:`restore`: shortcuts pay after a new path and stop paying once it is locally tight,
+    when the tree should have the time."""
+
+    def __init__(self, share: float, patience: int = 0, floor: float = 1 / 16):
+        self.start_share, self.share = float(share), float(share)
+        self.patience, self.min_share = int(patience), float(share) * floor
+        self.allowed = self.spent = 0.0
+        self.misses = self.halvings = 0
+        self._last: float | None = None
+
+    def may_run(self, now: float) -> bool:
+        """Whether the pass may run at elapsed time ``now`` (the first call starts the clock)."""
+        if self._last is not None:
+            self.allowed += self.share * (now - self._last)
+        self._last = now
+        return self.spent <= self.allowed
+
+    def ran(self, seconds: float, kept: bool) -> None:
+        """Book one run: its time, and whether it kept a path."""
+        self.spent += seconds
+        if kept:
+            self.restore()
+            return
+        self.misses += 1
+        if self.patience and self.misses >= self.patience and self.share > self.min_share:
+            self.share, self.misses = max(self.share / 2, self.min_share), 0
+            self.halvings += 1
+
+    def restore(self) -> None:
+        self.share, self.misses = self.start_share, 0
+
+
 class SSTBackbone(RRTBackbone):
     """The RRT backbone with SST's BestNear selection, witness pruning and best-cost pruning.
 
-    ``cfg`` needs ``selection_radius``, ``pruning_radius``, ``anytime`` and ``cost`` (an
-    :class:`SSTConfig`, or another planner's config with those fields); ``sampler`` defaults to
-    SST's Monte-Carlo propagation (``min_steps..max_steps``).
+    ``cfg`` needs ``selection_radius``, ``pruning_radius``, ``anytime``, ``cost`` and the
+    ``optimise_*`` tunables (an :class:`SSTConfig`, or another planner's config with those
+    fields); ``sampler`` defaults to SST's Monte-Carlo propagation (``min_steps..max_steps``).
+
+    After the first solution, :meth:`improve` spends ``optimise_share`` of the time on the local
+    optimiser of :mod:`planners.local_opt`; a subclass's improving pass can call the same
+    :meth:`_optimise` and keep paths through :meth:`_accept`.
     """
 
     def __init__(self, cfg, sampler: ActionSampler | None = None,
@@ -158,7 +214,64 @@ class SSTBackbone(RRTBackbone):
         self.informed_retired += len(dead)
 
     def run_stats(self) -> dict:
-        return {"informed_retired": self.informed_retired} if self.route is not None else {}
+        out = {"informed_retired": self.informed_retired} if self.route is not None else {}
+        if self.cfg.optimise_share:
+            out.update(optimise_batches=self.shortcut_stats["optimise_batches"],
+                       optimises_kept=self.shortcut_stats["optimises_kept"])
+        return out
+
+    # --- improving the best path outside the tree (after the first solution) -----------------
+    def path_cost(self, states: np.ndarray, actions: np.ndarray) -> float:
+        """The cost of a path or of a stretch of one (``states[T+1]``, ``actions[T]``), by the
+        tree's own :meth:`edge_cost`."""
+        return float(self.edge_cost(np.asarray(len(actions)), self.problem.path_length(states)))
+
+    def _path_states(self, actions: np.ndarray) -> np.ndarray:
+        if self._path_of is not actions:
+            self._path = self.problem.propagate(self.problem.start[None], actions[None])[0]
+            self._path_of = actions
+        return self._path
+
+    def improve(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
+                deadline: Deadline):
+        """SST's own pass: the local optimiser, ``optimise_share`` of the time."""
+        ledger = self.optimise_ledger
+        if ledger is None or len(actions) < 2 or not ledger.may_run(deadline.elapsed()):
+            return None
+        t0, better = time.perf_counter(), None
+        try:
+            better = self._optimise(actions, cost, rng, deadline)
+            return better
+        finally:
+            ledger.ran(time.perf_counter() - t0, better is not None)
+
+    def _optimise(self, actions: np.ndarray, cost: float, rng: np.random.Generator,
+                  deadline: Deadline):
+        """One local optimisation of a window of the best path (:func:`shorten_window`), kept
+        after :meth:`_accept`, or None."""
+        cfg = self.cfg
+        self.shortcut_stats["optimise_batches"] += 1
+        new = shorten_window(self.problem, actions, self._path_states(actions), rng,
+                             cfg.optimise_window, cfg.optimise_iters, deadline=deadline)
+        return None if new is None else self._accept(new, cost, "optimises_kept")
+
+    def _accept(self, new: np.ndarray, cost: float, counter: str):
+        """``new`` actions re-simulated from the start, cut at their first goal state: ``(actions,
+        cost)`` when that path is valid and cheaper than ``cost``, else None."""
+        problem = self.problem
+        states = problem.propagate(problem.start[None], new[None])[0]
+        hit = np.flatnonzero(problem.goal_reached(states[1:]))
+        if not len(hit):
+            return None
+        new, states = new[:hit[0] + 1], states[:hit[0] + 2]
+        if not problem.is_valid(states).all():
+            return None
+        c = self.path_cost(states, new)
+        if c >= cost:
+            return None
+        self.shortcut_stats[counter] += 1
+        self._path, self._path_of = states, new
+        return new, c
 
     def reset(self, problem: PlanningProblem, tree: Tree) -> None:
         super().reset(problem, tree)
@@ -167,6 +280,10 @@ class SSTBackbone(RRTBackbone):
         if getattr(self.cfg, "informed", False):
             self.route = self.guide if self.guide is not None else GeodesicGuide(
                 problem.maze, problem.goal, footprint_radius(problem.robot))
+        self._path_of: np.ndarray | None = None   # the actions whose states self._path holds
+        self.shortcut_stats = {"optimise_batches": 0, "optimises_kept": 0}
+        share = float(self.cfg.optimise_share or 0.0)
+        self.optimise_ledger = TimeShare(share) if share > 0 else None
         self.witnesses = NearestNeighbors(self.nn.dim)
         self.rep: list[int] = []          # witness -> its representative node (or -1)
         root = self.features(tree.states[:1])
@@ -272,7 +389,7 @@ class SST:
                              "selection_radius and pruning_radius")
         # OMPL's SST records no history and minimises length: ours runs anytime or for a duration
         ompl = (cfg.implementation == "auto" and not cfg.anytime and cfg.cost == "length_m"
-                and not cfg.informed)
+                and not cfg.informed and not cfg.optimise_share)
         if ompl and ompl_sst_available():
             return self._plan_ompl(problem, budget_s, seed, cfg)
         return SSTBackbone(cfg).run(problem, budget_s, seed)

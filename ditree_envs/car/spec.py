@@ -28,7 +28,7 @@ PLANNER_DEFAULTS = {
                "batch_size": 16, "proposal": "adaptive"},
     "ditree-sst": {"selection_radius": 1.0, "pruning_radius": 0.1, "uniform_share": 1.0,
                    "shortcut_share": 0.25, "follow_share": 0.5, "follow_lookahead_m": 1.0,
-                   "follow_clone": True},
+                   "follow_clone": True, "optimise_share": 0.25},
     "dp": {"execute_steps": 8, "max_steps": 4000},
 }
 
