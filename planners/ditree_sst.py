@@ -53,7 +53,8 @@ time-optimal; ``"length_m"`` minimises planar length). These mechanisms improve 
   steps of a path that is tight for both the tree's and the policy's edges. With
   ``perturb_patience`` it only starts after that many batches in a row kept nothing, and stops
   again at the next improvement.
-* **Optimising the path's own actions** (``optimise_share`` of the shortcut batches): a window
+* **Optimising the path's own actions** (``optimise_share`` of the shortcut batches; the car's
+  default 0.25, chosen on its validation scenarios, docs/anytime.md): a window
   of the best path's actions is handed to the local optimiser of :mod:`planners.local_opt`,
   which drives it in 2-8 % fewer steps to the same state (or into the goal) by
   Levenberg-Marquardt on the robot's dynamics and clearance (:meth:`SSTBackbone._optimise`);
@@ -330,6 +331,7 @@ class DiTreeSSTBackbone(SSTBackbone):
             raise ValueError(f"follow_action_offset has {len(off)} entries; the robot's actions "
                              f"have {problem.action_dim} coordinates")
         self.time_share = TimeShare(self.cfg.shortcut_share, self.cfg.shortcut_patience)
+        self.optimise_ledger = None   # optimisations are shortcut batches, on the ledger above
         self._seen_cost = np.inf   # the best cost after the last pass: a lower one is the tree's
         self.shortcut_stats.update({"shortcut_batches": 0, "shortcut_candidates": 0,
                                     "shortcuts_kept": 0, "follow_batches": 0, "follows_kept": 0,
