@@ -86,6 +86,13 @@ def levenberg_marquardt(problem: PlanningProblem, s0: np.ndarray, U0: np.ndarray
     return U if f < 1.0 else None
 
 
+def rejoin_tolerance(states: np.ndarray, rel_tol: float = 1e-3) -> np.ndarray:
+    """How close, per coordinate, a window's end state must come to the path's state there:
+    ``rel_tol`` of the path's spread of that coordinate (``states[T+1, n]``), plus ``rel_tol``
+    of 1 cm for a coordinate the path never moves."""
+    return rel_tol * (np.asarray(states).std(axis=0) + 0.01)
+
+
 def shorten_window(problem: PlanningProblem, actions: np.ndarray, states: np.ndarray,
                    rng: np.random.Generator, window: int, iters: int = 25, rel_tol: float = 1e-3,
                    deadline=None) -> np.ndarray | None:
@@ -104,10 +111,9 @@ def shorten_window(problem: PlanningProblem, actions: np.ndarray, states: np.nda
     seg = actions[i:j]
     src = np.linspace(0.0, len(seg) - 1.0, len(seg) - d)
     U0 = np.column_stack([np.interp(src, np.arange(len(seg)), seg[:, c]) for c in range(seg.shape[1])])
-    tol = rel_tol * (states.std(axis=0) + 0.01)   # a coordinate the path never moves: 1e-5
-    margin = float(getattr(problem, "effective_margin", 0.0) or 0.0) + 0.01
-    U = levenberg_marquardt(problem, states[i], U0, None if j == T else states[j], tol, margin,
-                            iters, deadline)
+    margin = problem.effective_margin + 0.01
+    U = levenberg_marquardt(problem, states[i], U0, None if j == T else states[j],
+                            rejoin_tolerance(states, rel_tol), margin, iters, deadline)
     if U is None:
         return None
     return np.concatenate([actions[:i], U, actions[j:]])

@@ -11,7 +11,7 @@ from ditree_envs.car.robot import CAR
 from ditree_envs.maze import Maze
 from ditree_envs.problem import PlanningProblem
 from planners import make_planner
-from planners.local_opt import levenberg_marquardt, shorten_window
+from planners.local_opt import levenberg_marquardt, rejoin_tolerance, shorten_window
 
 OPEN = [[1] * 9] + [[1] + [0] * 7 + [1] for _ in range(3)] + [[1] * 9]
 
@@ -36,7 +36,7 @@ def _slow_path(problem: PlanningProblem, steps: int = 200) -> tuple[np.ndarray, 
 def test_a_window_driven_in_fewer_steps_rejoins_the_path_state(corridor):
     actions, states = _slow_path(corridor)
     i, j = 20, 84
-    tol = 1e-3 * (states.std(axis=0) + 0.01)
+    tol = rejoin_tolerance(states)
     seg = actions[i:j]
     U0 = seg[np.linspace(0, len(seg) - 1, len(seg) - 3).round().astype(int)]
     U = levenberg_marquardt(corridor, states[i], U0, states[j], tol, margin=0.01)
@@ -52,7 +52,7 @@ def test_an_impossible_window_gives_none(corridor):
     actions, states = _slow_path(corridor)
     far = states[0].copy()
     far[0] += 2.0
-    tol = 1e-3 * (states.std(axis=0) + 0.01)
+    tol = rejoin_tolerance(states)
     assert levenberg_marquardt(corridor, states[0], actions[:5], far, tol, margin=0.01, iters=10) is None
 
 
