@@ -581,7 +581,8 @@ def test_shortcut_patience_hands_time_back_to_the_tree(open_map):
     ``extra``), and the returned path is still exact and the history only falls."""
     r = make_planner("ditree-sst", shortcut_patience=1, shortcut_share=0.5).plan(open_map, 2.0, 0)
     assert r.success and r.extra["share_halvings"] >= 1
-    assert r.extra["shortcut_batches"] + r.extra["follow_batches"] > r.extra["share_halvings"]
+    batches = sum(r.extra[k] for k in ("shortcut_batches", "follow_batches", "optimise_batches"))
+    assert batches > r.extra["share_halvings"]   # every batch of the pass, optimisations too
     _check_path(open_map, r)
     _check_history(r, 2.0)
     with pytest.raises(ValueError, match="shortcut_patience"):
