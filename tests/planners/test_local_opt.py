@@ -103,3 +103,23 @@ def test_ditree_sst_runs_the_optimiser_as_a_shortcut_move(corridor):
     assert corridor.is_valid(replay).all() and corridor.goal_reached(replay[-1:])[0]
     h = np.asarray(r.cost_history)
     assert (np.diff(h[:, 1]) < 0).all()
+
+
+RING = [[1] * 7, [1, 0, 0, 0, 0, 0, 1], *[[1, 0, 1, 1, 1, 0, 1]] * 3, [1, 0, 0, 0, 0, 0, 1], [1] * 7]
+
+
+def test_optimised_paths_keep_the_planners_margin():
+    """Round a block, where a time-optimal path cuts the corner: without a margin the optimised
+    path comes closer to the wall than 15 cm, with ``margin=0.15`` it keeps the 15 cm (the
+    optimiser pushes windows to 1 cm beyond the margin the planner plans with, never inside)."""
+    torch = pytest.importorskip("torch")
+    torch.set_num_threads(1)
+    maze = Maze.load(RING, name="ring")
+    ring = PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((5, 1)), 0.0),
+                           maze.cell_to_world((1, 5)), CAR.goal_tolerance, name="ring")
+    clearance = {}
+    for margin in (0.0, 0.15):
+        r = make_planner("ditree-sst", optimise_share=1.0, margin=margin).plan(ring, 2.0, 0)
+        assert r.success and r.extra["optimises_kept"] > 0
+        clearance[margin] = ring.clearance(r.states).min()
+    assert clearance[0.0] < 0.15 < clearance[0.15]
