@@ -6,7 +6,7 @@ interleaved in one benchmark, trial by trial on the same seeds, and machine load
     ditree-bench run --plugin benchmarks.ditree_alias --planners ditree,ditree-b \\
         --param ditree.checkpoint=flow --param ditree-b.checkpoint=runs/car_generated/best.pt
     ditree-bench run --plugin benchmarks.ditree_alias --planners ditree-sst,ditree-sst-b \\
-        --param ditree-sst-b.shortcut_share=0        # what the shortcut pass adds
+        --param ditree-sst-b.shortcut=false          # what the shortcut pass adds
 
 ``ditree-bench track`` re-plans such trials too (it imports the plugins a run recorded).
 An alias is the same planner class with the same per-robot defaults (each planner looks them up
