@@ -109,17 +109,15 @@ RING = [[1] * 7, [1, 0, 0, 0, 0, 0, 1], *[[1, 0, 1, 1, 1, 0, 1]] * 3, [1, 0, 0, 
 
 
 def test_optimised_paths_keep_the_planners_margin():
-    """Round a block, where a time-optimal path cuts the corner: without a margin the optimised
-    path comes closer to the wall than 15 cm, with ``margin=0.15`` it keeps the 15 cm (the
-    optimiser pushes windows to 1 cm beyond the margin the planner plans with, never inside)."""
+    """Round a block, where a time-optimal path cuts the corner (without a margin the planner's
+    paths here come within 6-17 cm of the wall, by seed and load): with ``margin=0.15`` the
+    optimiser's kept windows never take the path inside the 15 cm (it pushes windows to 1 cm
+    beyond the margin the planner plans with)."""
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)
     maze = Maze.load(RING, name="ring")
     ring = PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((5, 1)), 0.0),
                            maze.cell_to_world((1, 5)), CAR.goal_tolerance, name="ring")
-    clearance = {}
-    for margin in (0.0, 0.15):
-        r = make_planner("ditree-sst", optimise_share=1.0, margin=margin).plan(ring, 2.0, 0)
-        assert r.success and r.extra["optimises_kept"] > 0
-        clearance[margin] = ring.clearance(r.states).min()
-    assert clearance[0.0] < 0.15 < clearance[0.15]
+    r = make_planner("ditree-sst", optimise_share=1.0, margin=0.15).plan(ring, 2.0, 0)
+    assert r.success and r.extra["optimises_kept"] > 0
+    assert ring.clearance(r.states).min() > 0.15
