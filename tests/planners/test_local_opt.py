@@ -16,11 +16,16 @@ from planners.local_opt import levenberg_marquardt, rejoin_tolerance, shorten_wi
 OPEN = [[1] * 9] + [[1] + [0] * 7 + [1] for _ in range(3)] + [[1] * 9]
 
 
+def _car_problem(grid, name: str, start_cell, goal_cell) -> PlanningProblem:
+    """The car at rest in ``start_cell`` heading +x, to the goal disc about ``goal_cell``."""
+    maze = Maze.load(grid, name=name)
+    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world(start_cell), 0.0),
+                           maze.cell_to_world(goal_cell), CAR.goal_tolerance, name=name)
+
+
 @pytest.fixture(scope="module")
 def corridor() -> PlanningProblem:
-    maze = Maze.load(OPEN, name="corridor")
-    return PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((2, 1)), 0.0),
-                           maze.cell_to_world((2, 7)), CAR.goal_tolerance, name="corridor")
+    return _car_problem(OPEN, "corridor", (2, 1), (2, 7))
 
 
 def _slow_path(problem: PlanningProblem, steps: int = 200) -> tuple[np.ndarray, np.ndarray]:
@@ -115,9 +120,7 @@ def test_optimised_paths_keep_the_planners_margin():
     beyond the margin the planner plans with)."""
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)
-    maze = Maze.load(RING, name="ring")
-    ring = PlanningProblem(CAR, maze, CAR.start_state(maze.cell_to_world((5, 1)), 0.0),
-                           maze.cell_to_world((1, 5)), CAR.goal_tolerance, name="ring")
+    ring = _car_problem(RING, "ring", (5, 1), (1, 5))
     r = make_planner("ditree-sst", optimise_share=1.0, margin=0.15).plan(ring, 2.0, 0)
     assert r.success and r.extra["optimises_kept"] > 0
     assert ring.clearance(r.states).min() > 0.15
