@@ -8,12 +8,14 @@ Each variant plans every (scenario, seed) once in this process (one thread, vari
 on the same queries and seeds); every solved path is then executed on the same perturbed cars
 (``benchmarks.tracking.perturbation_seed``, as ``ditree-bench track`` draws them) with each
 controller at each perturbation level. It prints, per variant, how many queries were planned
-within the budget, the median planning time and the median of each path's closest approach to
-a wall, and per controller and level the share of runs that reached the goal, the collisions
-and the mean deviation from the planned path. The scenarios are the car's validation scenarios
-plus ``--scenario-file`` tables on validation maps; test maps and OOD suites are refused
-(settings are never chosen on them). ``ditree-bench track`` is the tool for results folders;
-this one skips the folder and the re-plan, so that settings can be compared quickly.
+within the budget, the median planning time (an anytime planner's is its whole budget, so the
+time to its first path is printed too), the median of each path's closest approach to a wall
+and the median planned duration, and per controller and level the share of runs that reached
+the goal, the collisions and the mean deviation from the planned path. The scenarios are the
+car's validation scenarios plus ``--scenario-file`` tables on validation maps; test maps and OOD
+suites are refused (settings are never chosen on them). ``ditree-bench track`` is the tool for
+results folders; this one skips the folder and the re-plan, so that settings can be compared
+quickly.
 """
 
 from __future__ import annotations
@@ -38,14 +40,16 @@ def plan_and_track(variants: dict[str, tuple[str, dict]], scenarios, seeds: int,
         row = {"scenario": sc.name, "trial": k, "success": bool(r.success), "time_s": took,
                "runs": {}}
         if r.success:
+            row["first_s"] = float(r.time_to_solution_s)
+            row["duration_s"] = float(r.path_duration_s)
             row["clearance"] = float(problem.clearance(r.states).min())
             row["runs"] = track_path(problem, r.states, r.actions, sc.name, k, controllers,
                                      levels, perturbations)
         out[label].append(row)
         runs = "; ".join(f"{c} L{lv:g}: {sum(x[0] for x in v)}/{len(v)} reached, "
                          f"{sum(x[1] for x in v)} collided" for (c, lv), v in row["runs"].items())
-        print(f"  {label:>10} {sc.name} #{k}: " + (f"planned in {took:.2f} s; {runs}" if r.success
-                                                  else "no path"), flush=True)
+        done = f"planned in {took:.2f} s, {r.path_duration_s:.2f} s long; {runs}"
+        print(f"  {label:>10} {sc.name} #{k}: " + (done if r.success else "no path"), flush=True)
     return out
 
 
@@ -72,8 +76,12 @@ def track_path(problem, states, actions, scenario: str, trial: int, controllers:
 
 def summarise(label: str, spec, rows: list[dict], budget: float) -> list[str]:
     solved = [r for r in rows if r["success"]]
-    med = statistics.median([r["time_s"] for r in solved]) if solved else float("nan")
-    clear = statistics.median([r["clearance"] for r in solved]) if solved else float("nan")
+
+    def median(key: str) -> float:
+        return statistics.median([r[key] for r in solved]) if solved else float("nan")
+
+    med, first = median("time_s"), median("first_s")
+    clear, duration = median("clearance"), median("duration_s")
     tracked: dict[tuple[str, float], list[tuple]] = defaultdict(list)
     for r in solved:
         for key, runs in r["runs"].items():
@@ -81,7 +89,8 @@ def summarise(label: str, spec, rows: list[dict], budget: float) -> list[str]:
     name, params = spec
     lines = [f"\n=== {label}: {name} {params or '(defaults)'}",
              f"    planned {len(solved)}/{len(rows)} within {budget:g} s; median planning time "
-             f"{med:.3f} s; median min clearance {clear:.3f} m",
+             f"{med:.3f} s (to the first path {first:.3f} s); median min clearance {clear:.3f} m; "
+             f"median planned duration {duration:.2f} s",
              f"    {'controller':<13} {'level':>5} {'runs':>5} {'reached':>12} {'collided':>8} "
              f"{'mean dev [m]':>12}"]
     for (c, level), runs in sorted(tracked.items()):

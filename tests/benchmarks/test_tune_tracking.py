@@ -27,5 +27,6 @@ def test_nominal_car_reaches_the_goal_on_every_plan(capsys):
                  "--controllers", "open-loop,mpc"]) == 0
     out = capsys.readouterr().out
     assert "planned 3/3 within 20 s" in out
+    assert "(to the first path " in out and "median planned duration " in out
     assert "open-loop         0     3     3 (100.0 %)        0       0.0000" in out
     assert "mpc               0     3     3 (100.0 %)        0" in out
