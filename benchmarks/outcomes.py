@@ -11,7 +11,7 @@ from typing import Any
 from ditree_envs.problem import PlanningProblem
 
 from .cost_history import check_history, encode_history
-from .store import artefact_stem, now_iso
+from .store import artefact_stem, encode_actions, now_iso, path_file
 from .trials import TrialSpec, make_problem
 
 TIME_SPLIT_COLUMNS = ("time_sampling_s", "time_propagation_s", "time_collision_s", "time_nearest_neighbour_s")
@@ -119,6 +119,8 @@ def finish_trial(spec: TrialSpec, outcome: dict) -> tuple[dict[str, Any], dict[s
                 row.update(path_length_m=validation.path_length_m, path_duration_s=validation.path_duration_s,
                            min_clearance_m=validation.min_clearance_m, smoothness=validation.smoothness,
                            path_steps=validation.steps)
+                files[path_file(spec.planner, spec.scenario.name, spec.trial)] = encode_actions(
+                    validation.actions)
                 if tts <= spec.budget_s:
                     row["status"], row["success"] = "solved", True
                 else:

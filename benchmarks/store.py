@@ -42,6 +42,45 @@ def artefact_stem(planner: str, scenario: str, trial: int) -> str:
     safe = [re.sub(r"[^\w.-]", "_", x) for x in (planner, scenario or "-")]
     return f"{safe[0]}/{safe[1]}_{int(trial):03d}"
 
+
+#: Where a trial's validated path goes under the results folder: its actions, ``[T, m]`` float64
+#: in NumPy's ``.npy`` format, the ones the validator re-simulated from the scenario's start
+#: (cut at the first goal step), so the path can be rebuilt exactly without planning it again.
+PATHS_DIR = "paths"
+
+
+def path_file(planner: str, scenario: str, trial: int) -> str:
+    """``paths/<planner>/<scenario>_NNN.npy``, relative to the results folder."""
+    return f"{PATHS_DIR}/{artefact_stem(planner, scenario, trial)}.npy"
+
+
+def encode_actions(actions) -> bytes:
+    """``actions[T, m]`` as the bytes of a ``.npy`` file (float64, no pickle)."""
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(actions, dtype=np.float64), allow_pickle=False)
+    return buf.getvalue()
+
+
+def read_actions(directory: str | Path, planner: str, scenario: str, trial: int):
+    """A trial's recorded actions (``[T, m]`` float64), or None when the folder has none for it
+    (a folder written before paths were kept, or a trial that was not solved). ValueError
+    naming the file when it is there but not a 2-D float array (a damaged file)."""
+    import numpy as np
+
+    target = Path(directory) / path_file(planner, scenario, trial)
+    if not target.is_file():
+        return None
+    try:
+        actions = np.load(target, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise ValueError(f"{target}: not a readable .npy file of actions ({exc})") from None
+    if actions.ndim != 2 or actions.dtype.kind != "f":
+        raise ValueError(f"{target}: expected a 2-D float array of actions, got shape "
+                         f"{actions.shape} and dtype {actions.dtype}")
+    return actions
+
 KEY = ("robot", "planner", "scenario", "trial")
 
 #: Column order of ``results.csv``. See docs/benchmark.md for what each one means.

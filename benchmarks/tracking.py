@@ -1,14 +1,18 @@
 """``ditree-bench track DIR``: execute every solved trial of a results folder on a perturbed robot.
 
-The results file keeps a trial's seed and parameters, not its path, so each solved trial is
-planned again in this process with the same planner, parameters, seed and budget; the re-plan
-must reproduce the recorded path (same number of steps, same length to 1e-6 relative), or the
-trial's rows say so (``reproduced`` False, with the numbers) and it is not executed. Each path
-is then executed on ``--perturbations`` seeded perturbed robots per ``--levels`` level with each
-controller (car: ``open-loop``, ``tracker`` = :data:`DEFAULT_CAR_TRACKER`, ``mpc``,
-``pure-pursuit``; ant: ``open-loop``; both: ``replan``, the receding-horizon executor of
-:mod:`planners.online`). Perturbation seeds depend on (scenario, trial, index) only, so every
-planner and controller meets the same perturbed robots.
+``run`` keeps each solved trial's validated actions under ``DIR/paths/``
+(:func:`~benchmarks.store.path_file`); the path is rebuilt from them by re-simulation from the
+scenario's start, without planning again (``path_source`` ``recorded``). That is also what makes
+an anytime planner's path trackable: its result depends on how far it got in its budget, so a
+re-plan would not find it again. A folder written before paths were kept falls back to planning
+each solved trial again in this process with the same planner, parameters, seed and budget
+(``re-planned``). Either way the path must be the one the results row describes (same number of
+steps, same length to 1e-6 relative), or the trial's rows say so (``reproduced`` False, with the
+numbers) and it is not executed. Each path is then executed on ``--perturbations`` seeded
+perturbed robots per ``--levels`` level with each controller (car: ``open-loop``, ``tracker`` =
+:data:`DEFAULT_CAR_TRACKER`, ``mpc``, ``pure-pursuit``; ant: ``open-loop``; both: ``replan``,
+the receding-horizon executor of :mod:`planners.online`). Perturbation seeds depend on
+(scenario, trial, index) only, so every planner and controller meets the same perturbed robots.
 
 Rows go to ``DIR/tracking.csv`` through :class:`benchmarks.store.ResultStore` (durable appends,
 torn tails cut, keys already present skipped): a killed run loses at most the trial in progress.
@@ -27,14 +31,24 @@ from typing import Any
 
 import numpy as np
 
-from .store import ResultStore, artefact_stem, format_value, now_iso, read_results, scan_results
+from .store import (
+    ResultStore,
+    artefact_stem,
+    format_value,
+    now_iso,
+    path_file,
+    read_actions,
+    read_results,
+    scan_results,
+)
 
 TRACK_FILE = "tracking.csv"
 TRACK_COLUMNS = [
     "robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed", "reached",
     "collided", "first_collision_s", "mean_deviation_m", "p95_deviation_m", "max_deviation_m",
     "duration_s", "planned_duration_s", "replans", "failed_replans", "rescued_replans", "kept_plans",
-    "stop", "planning_s", "reproduced", "perturbation", "settings", "video", "error", "finished_at",
+    "stop", "planning_s", "reproduced", "path_source", "perturbation", "settings", "video", "error",
+    "finished_at",
 ]
 TRACK_KEY = ("robot", "planner", "scenario", "trial", "controller", "level", "perturbation_seed")
 #: The car's feedback controller behind ``tracker``: the better of the two on the validation
@@ -179,7 +193,8 @@ def solved_trials(directory: Path) -> tuple[str, list[dict[str, Any]]]:
 
 # --- one trial -------------------------------------------------------------------------------
 class _Replanner:
-    """Plans a recorded trial again in this process, one planner object per (name, params)."""
+    """A recorded trial's path: rebuilt from the actions ``run`` kept, or planned again in this
+    process (one planner object per (name, params), shared with the ``replan`` controller)."""
 
     def __init__(self) -> None:
         self._planners: dict[tuple[str, str], Any] = {}
@@ -190,6 +205,28 @@ class _Replanner:
         if key not in self._planners:
             self._planners[key] = make_planner(name, **params)
         return self._planners[key]
+
+    def path(self, row: dict[str, Any], directory: Path) -> tuple[Any, Any, str, str]:
+        """(problem, validation, message, source): the trial's path rebuilt from the actions
+        ``run`` kept (``paths/``, :func:`~benchmarks.store.read_actions`; source
+        ``"recorded"``), or, for a folder without them, planned again (:meth:`replan`; source
+        ``"re-planned"``). The message is empty when the path is the one the results row
+        describes (the same steps and length), and says why not otherwise."""
+        try:
+            actions = read_actions(directory, row["planner"], row["scenario"], int(row["trial"]))
+        except ValueError as exc:
+            return None, None, str(exc), "recorded"
+        if actions is None:
+            return (*self.replan(row, directory), "re-planned")
+        from .trials import make_problem
+        from .validate import validate_solution
+
+        problem = make_problem(row["robot"], _scenario_of(row, directory), int(row["seed"]))
+        v = validate_solution(problem, actions)
+        where = path_file(row["planner"], row["scenario"], int(row["trial"]))
+        if not v.valid:
+            return problem, None, f"the recorded path {where} is invalid: {v.message}", "recorded"
+        return problem, v, _mismatch(v, row, f"the recorded path {where}"), "recorded"
 
     def replan(self, row: dict[str, Any], directory: Path | None = None):
         """(problem, validation, message): the recorded path planned again and validated; the
@@ -213,12 +250,18 @@ class _Replanner:
         v = validate_solution(problem, result.actions, result.states)
         if not v.valid:
             return problem, None, f"the re-planned path is invalid: {v.message}"
-        steps, length = row.get("path_steps"), row.get("path_length_m")
-        if steps is not None and (v.steps != int(steps) or not math.isclose(
-                v.path_length_m, float(length), rel_tol=1e-6, abs_tol=1e-6)):
-            return problem, v, (f"the re-plan did not reproduce the recorded path: {v.steps} steps, "
-                                f"{v.path_length_m:.6g} m against {int(steps)} steps, {float(length):.6g} m")
-        return problem, v, ""
+        return problem, v, _mismatch(v, row, "the re-plan")
+
+
+def _mismatch(v, row: dict[str, Any], what: str) -> str:
+    """Why the validated path ``v`` is not the one the results row describes (its steps and
+    length, to 1e-6), or ``""`` when it is."""
+    steps, length = row.get("path_steps"), row.get("path_length_m")
+    if steps is not None and (v.steps != int(steps) or not math.isclose(
+            v.path_length_m, float(length), rel_tol=1e-6, abs_tol=1e-6)):
+        return (f"{what} did not reproduce the recorded path: {v.steps} steps, "
+                f"{v.path_length_m:.6g} m against {int(steps)} steps, {float(length):.6g} m")
+    return ""
 
 
 def _recorded_configs(directory: Path) -> list[dict]:
@@ -479,7 +522,7 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
     if not solved:
         raise TrackError("no solved trial matches the --planners / --scenarios / --trials filters")
     solved.sort(key=lambda r: (int(r["trial"]), r["scenario"], r["planner"]))
-    counts = {"runs": 0, "skipped": 0, "not_reproduced": 0}
+    counts = {"runs": 0, "skipped": 0, "not_reproduced": 0, "recorded": 0, "re-planned": 0}
     videos: dict[tuple, int] = {}
     replanner = _Replanner()
     if "replan" in controllers:
@@ -510,18 +553,20 @@ def run_tracking(cfg: TrackConfig, echo: bool = True) -> dict[str, int]:
             counts["skipped"] += len(controllers) * len(cfg.levels) * cfg.perturbations - len(todo)
             if not todo:
                 continue
-            problem, v, why = replanner.replan(row, directory)
+            problem, v, why, source = replanner.path(row, directory)
+            counts[source] += 1
             if why:
                 counts["not_reproduced"] += 1
                 for c, lvl, pseed in todo:
-                    store.append(_row(base, c, lvl, pseed, reproduced=False, error=why))
+                    store.append(_row(base, c, lvl, pseed, reproduced=False, path_source=source,
+                                      error=why))
                 if echo:
                     print(f"track: {row['planner']} {row['scenario']} trial {row['trial']}: {why}",
                           file=sys.stderr)
                 continue
             for c, lvl, pseed in todo:
                 ex, factors, extra = _execute(robot, problem, v, c, perts[lvl], pseed, cfg, replanner, row)
-                fields = {"reproduced": True, "planned_duration_s": v.path_duration_s,
+                fields = {"reproduced": True, "path_source": source, "planned_duration_s": v.path_duration_s,
                           "perturbation": json.dumps({k: round(f, 6) for k, f in factors.items()},
                                                      sort_keys=True)}
                 if "replans" in ex.extra:
@@ -761,7 +806,8 @@ def cmd_track(args) -> int:
     cfg = config_from_args(args)
     counts = run_tracking(cfg)
     print(f"track: {counts['runs']} run(s) executed, {counts['skipped']} already in "
-          f"{cfg.dir / TRACK_FILE}, {counts['not_reproduced']} trial(s) not reproduced", file=sys.stderr)
+          f"{cfg.dir / TRACK_FILE}; paths: {counts['recorded']} recorded by run, {counts['re-planned']} "
+          f"planned again; {counts['not_reproduced']} trial(s) not reproduced", file=sys.stderr)
     from .report import Report
     report = Report("ditree-bench track: " + cfg.dir.name, tracking_sections(cfg.dir), {})
     print(report.markdown(terminal=True))

@@ -117,6 +117,27 @@ class Weave:
 register_planner("track-weave", Weave)
 
 
+class Drift(Weave):
+    """Like :class:`Weave`, but with a throttle ramp ``$TRACK_DRIFT`` steps longer, as an anytime
+    planner's result depends on how far its budget took it: a re-plan in another process at
+    another time need not find the run's path."""
+
+    name = "track-drift"
+
+    def plan(self, problem, budget_s, seed):
+        import os
+
+        states, actions = weave(problem, steps=400)
+        slow = actions.copy()
+        slow[:, 0] = np.where(np.arange(len(slow)) < 10 + int(os.environ.get("TRACK_DRIFT", "0")), 2.0, 0.0)
+        states = problem.propagate(problem.start[None], slow[None])[0]
+        k = int(np.argmax(problem.goal_reached(states)))
+        return PlanResult.solved(problem, states[:k + 1], slow[:k], 0.01)
+
+
+register_planner("track-drift", Drift)
+
+
 @pytest.fixture()
 def solved_folder(tmp_path, scenario_file):
     """A results folder with one solved trial of the weave planner on the Open scenario."""
@@ -149,6 +170,57 @@ def test_track_writes_rows_and_resumes(solved_folder):
     with pytest.warns(UserWarning):
         assert run_tracking(cfg, echo=False)["runs"] == 0
     assert len(load_tracking(solved_folder)) == 4
+
+
+def test_run_keeps_each_solved_paths_actions_and_track_executes_them(solved_folder):
+    from benchmarks.store import path_file, read_actions
+
+    kept = read_actions(solved_folder, "track-weave", "Open", 0)
+    assert kept is not None and (solved_folder / path_file("track-weave", "Open", 0)).is_file()
+    np.testing.assert_array_equal(kept, weave(open_problem())[1])   # the validated actions, exact
+    counts = run_tracking(TrackConfig(solved_folder, controllers=["open-loop"], levels=[0.0]), echo=False)
+    assert counts["recorded"] == 1 and counts["re-planned"] == 0 and counts["not_reproduced"] == 0
+    row = load_tracking(solved_folder).iloc[0]
+    assert row["path_source"] == "recorded" and row["reproduced"] and row["max_deviation_m"] < 1e-9
+
+
+def test_a_path_a_replan_cannot_find_again_is_tracked_from_its_recorded_actions(tmp_path, scenario_file,
+                                                                                monkeypatch):
+    out = tmp_path / "drift"
+    assert main(["run", "--planners", "track-drift", "--plugin", PLUGIN, "--scenario-file",
+                 str(scenario_file), "--trials", "1", "--time-limit", "5", "--workers", "1",
+                 "--out", str(out), "--no-progress", "--no-report"]) == 0
+    cfg = TrackConfig(out, controllers=["open-loop"], levels=[0.0])
+    counts = run_tracking(cfg, echo=False)
+    assert counts["runs"] == 1 and counts["recorded"] == 1 and counts["not_reproduced"] == 0
+    assert load_tracking(out).iloc[0]["reached"]
+    # the same folder without its paths (as one written before they were kept): the re-plan differs
+    import shutil
+
+    shutil.rmtree(out / "paths")
+    (out / TRACK_FILE).unlink()
+    monkeypatch.setenv("TRACK_DRIFT", "1")
+    counts = run_tracking(cfg, echo=False)
+    assert counts["re-planned"] == 1 and counts["not_reproduced"] == 1 and counts["runs"] == 0
+    row = load_tracking(out).iloc[0]
+    assert not row["reproduced"] and row["path_source"] == "re-planned"
+    assert "the re-plan did not reproduce the recorded path" in row["error"]
+
+
+def test_a_damaged_or_foreign_recorded_path_is_named_and_not_executed(solved_folder):
+    from benchmarks.store import path_file
+
+    target = solved_folder / path_file("track-weave", "Open", 0)
+    cfg = TrackConfig(solved_folder, controllers=["open-loop"], levels=[0.0])
+    np.save(target, weave(open_problem())[1][:-5])                 # another path: 5 steps short
+    assert run_tracking(cfg, echo=False)["not_reproduced"] == 1
+    row = load_tracking(solved_folder).iloc[0]
+    assert not row["reproduced"] and "track-weave/Open_000.npy" in row["error"]
+    assert "did not reproduce" in row["error"] or "is invalid" in row["error"]
+    (solved_folder / TRACK_FILE).unlink()
+    target.write_bytes(b"not an array")
+    assert run_tracking(cfg, echo=False)["not_reproduced"] == 1
+    assert "not a readable .npy file" in load_tracking(solved_folder).iloc[0]["error"]
 
 
 def test_a_folder_without_solved_trials_or_of_another_robot_is_refused(tmp_path, capsys):
@@ -224,8 +296,11 @@ def test_track_imports_the_plugins_the_run_recorded(tmp_path, scenario_file, cap
             del sys.modules[name]
 
     forget_plugin()
+    import shutil
+
+    shutil.rmtree(out / "paths")   # so that track plans the trial again, with the plugin's planner
     counts = run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
-    assert counts["runs"] == 1 and counts["not_reproduced"] == 0
+    assert counts["runs"] == 1 and counts["not_reproduced"] == 0 and counts["re-planned"] == 1
     plugin.unlink()  # a plugin that no longer imports is named
     forget_plugin()
     (out / TRACK_FILE).unlink()
