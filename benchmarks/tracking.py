@@ -646,7 +646,12 @@ def tracking_sections(directory: str | Path) -> list:
     if df is None or df.empty:
         return []
     headers, rows = tracking_table(df)
-    note = ("Every solved trial re-planned (same seed and parameters), then executed on seeded "
+    source = df["path_source"].fillna("") if "path_source" in df else None
+    recorded = int((source == "recorded").sum()) if source is not None else 0
+    how = ("the path that run recorded (paths/), re-simulated and validated" if recorded == len(df) else
+           "its recorded path (paths/) where run kept one, else re-planned (same seed, parameters "
+           "and budget)" if recorded else "re-planned (same seed, parameters and budget)")
+    note = (f"Every solved trial: {how}, then executed on seeded "
             "perturbed robots; the same perturbations for every planner and controller. Deviation: "
             "distance from the executed position to the planned path, per run (mean, max), then "
             "over runs. Execution stops at the goal, the first collision or the time limit.")

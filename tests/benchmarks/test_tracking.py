@@ -182,6 +182,9 @@ def test_run_keeps_each_solved_paths_actions_and_track_executes_them(solved_fold
     assert counts["recorded"] == 1 and counts["re-planned"] == 0 and counts["not_reproduced"] == 0
     row = load_tracking(solved_folder).iloc[0]
     assert row["path_source"] == "recorded" and row["reproduced"] and row["max_deviation_m"] < 1e-9
+    from benchmarks.tracking import tracking_sections
+
+    assert "the path that run recorded (paths/)" in tracking_sections(solved_folder)[0].text
 
 
 def test_a_path_a_replan_cannot_find_again_is_tracked_from_its_recorded_actions(tmp_path, scenario_file,
