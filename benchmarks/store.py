@@ -81,6 +81,7 @@ def read_actions(directory: str | Path, planner: str, scenario: str, trial: int)
                          f"{actions.shape} and dtype {actions.dtype}")
     return actions
 
+
 KEY = ("robot", "planner", "scenario", "trial")
 
 #: Column order of ``results.csv``. See docs/benchmark.md for what each one means.
