@@ -210,47 +210,41 @@ class _Replanner:
         """(problem, validation, message, source): the trial's path rebuilt from the actions
         ``run`` kept (``paths/``, :func:`~benchmarks.store.read_actions`; source
         ``"recorded"``), or, for a folder without them, planned again (:meth:`replan`; source
-        ``"re-planned"``). The message is empty when the path is the one the results row
-        describes (the same steps and length), and says why not otherwise."""
+        ``"re-planned"``), then validated. The message is empty when the path is the one the
+        results row describes (the same steps and length), and says why not otherwise."""
+        from .trials import make_problem
+        from .validate import validate_solution
+
         try:
             actions = read_actions(directory, row["planner"], row["scenario"], int(row["trial"]))
         except ValueError as exc:
             return None, None, str(exc), "recorded"
-        if actions is None:
-            return (*self.replan(row, directory), "re-planned")
-        from .trials import make_problem
-        from .validate import validate_solution
-
         problem = make_problem(row["robot"], _scenario_of(row, directory), int(row["seed"]))
-        v = validate_solution(problem, actions)
-        where = path_file(row["planner"], row["scenario"], int(row["trial"]))
+        if actions is None:
+            source, invalid, what = "re-planned", "the re-planned path", "the re-plan"
+            result = self.replan(row, problem)
+            if not result.success:
+                return problem, None, "the re-plan found no path", source
+            v = validate_solution(problem, result.actions, result.states)
+        else:
+            source = "recorded"
+            where = path_file(row["planner"], row["scenario"], int(row["trial"]))
+            invalid = what = f"the recorded path {where}"
+            v = validate_solution(problem, actions)
         if not v.valid:
-            return problem, None, f"the recorded path {where} is invalid: {v.message}", "recorded"
-        return problem, v, _mismatch(v, row, f"the recorded path {where}"), "recorded"
+            return problem, None, f"{invalid} is invalid: {v.message}", source
+        return problem, v, _mismatch(v, row, what), source
 
-    def replan(self, row: dict[str, Any], directory: Path | None = None):
-        """(problem, validation, message): the recorded path planned again and validated; the
-        message is empty when it reproduces the recorded one."""
-        from ditree_envs.scenarios import Scenario  # noqa: F401  (scenario objects below)
+    def replan(self, row: dict[str, Any], problem):
+        """The recorded trial planned again on ``problem`` (its scenario and seed) with the
+        row's planner, parameters, seed and budget: the planner's result."""
         from planners.base import prepare_planner
 
-        from .trials import make_problem
-        from .validate import validate_solution
-
-        scenario = _scenario_of(row, directory)
-        problem = make_problem(row["robot"], scenario, int(row["seed"]))
-        params = json.loads(row.get("params") or "{}")
-        planner = self.planner(row["planner"], params)
+        planner = self.planner(row["planner"], json.loads(row.get("params") or "{}"))
         prepare_planner(planner, problem)
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)
-        result = planner.plan(problem, float(row.get("time_limit_s") or 120.0), int(row["seed"]))
-        if not result.success:
-            return problem, None, "the re-plan found no path"
-        v = validate_solution(problem, result.actions, result.states)
-        if not v.valid:
-            return problem, None, f"the re-planned path is invalid: {v.message}"
-        return problem, v, _mismatch(v, row, "the re-plan")
+        return planner.plan(problem, float(row.get("time_limit_s") or 120.0), int(row["seed"]))
 
 
 def _mismatch(v, row: dict[str, Any], what: str) -> str:

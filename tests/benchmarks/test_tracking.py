@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +36,12 @@ def open_problem(heading_deg: float = 0.0):
     return env.unwrapped.planning_problem()
 
 
-def weave(problem, steps: int = 400):
-    """A feasible plan that speeds up to about 2.7 m/s and weaves +-1 m along the corridor to the
-    goal (the 1:43 car turns at C2 * v * delta, 15.5 * v * delta rad/s: small steering only)."""
+def weave(problem, steps: int = 400, ramp_steps: int = 10):
+    """A feasible plan that speeds up to about 2.7 m/s (full throttle rate for ``ramp_steps``
+    steps) and weaves +-1 m along the corridor to the goal (the 1:43 car turns at
+    C2 * v * delta, 15.5 * v * delta rad/s: small steering only)."""
     t = np.arange(steps) * dynamics.DT
-    actions = np.column_stack([np.where(t < 0.2, 2.0, 0.0), 0.04 * np.cos(2.0 * t)])
+    actions = np.column_stack([np.where(np.arange(steps) < ramp_steps, 2.0, 0.0), 0.04 * np.cos(2.0 * t)])
     states = problem.propagate(problem.start[None], actions[None])[0]
     k = int(np.argmax(problem.goal_reached(states)))
     assert k > 0 and problem.is_valid(states[: k + 1]).all()
@@ -125,14 +128,8 @@ class Drift(Weave):
     name = "track-drift"
 
     def plan(self, problem, budget_s, seed):
-        import os
-
-        states, actions = weave(problem, steps=400)
-        slow = actions.copy()
-        slow[:, 0] = np.where(np.arange(len(slow)) < 10 + int(os.environ.get("TRACK_DRIFT", "0")), 2.0, 0.0)
-        states = problem.propagate(problem.start[None], slow[None])[0]
-        k = int(np.argmax(problem.goal_reached(states)))
-        return PlanResult.solved(problem, states[:k + 1], slow[:k], 0.01)
+        states, actions = weave(problem, ramp_steps=10 + int(os.environ.get("TRACK_DRIFT", "0")))
+        return PlanResult.solved(problem, states, actions, 0.01)
 
 
 register_planner("track-drift", Drift)
@@ -198,8 +195,6 @@ def test_a_path_a_replan_cannot_find_again_is_tracked_from_its_recorded_actions(
     assert counts["runs"] == 1 and counts["recorded"] == 1 and counts["not_reproduced"] == 0
     assert load_tracking(out).iloc[0]["reached"]
     # the same folder without its paths (as one written before they were kept): the re-plan differs
-    import shutil
-
     shutil.rmtree(out / "paths")
     (out / TRACK_FILE).unlink()
     monkeypatch.setenv("TRACK_DRIFT", "1")
@@ -299,8 +294,6 @@ def test_track_imports_the_plugins_the_run_recorded(tmp_path, scenario_file, cap
             del sys.modules[name]
 
     forget_plugin()
-    import shutil
-
     shutil.rmtree(out / "paths")   # so that track plans the trial again, with the plugin's planner
     counts = run_tracking(TrackConfig(out, controllers=["open-loop"], levels=[0.0]), echo=False)
     assert counts["runs"] == 1 and counts["not_reproduced"] == 0 and counts["re-planned"] == 1
